@@ -1,0 +1,103 @@
+"""Actor-critic policies with a second critic for the cost, V_C, beside the reward critic V."""
+
+import math
+from functools import partial
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from torch import nn
+
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+class CostActorCriticPolicy(ActorCriticPolicy):
+    """
+    SB3's ``ActorCriticPolicy`` plus a cost critic V_C(s), the expected discounted cost-to-go.
+
+    The cost critic is a separate MLP with the same hidden layers as the reward critic (``net_arch``'s
+    ``vf`` entry), fed by the critic's features. Its parameters are named ``cost_value_net.*``: names
+    containing ``"value"`` mark critic parameters, so trust-region code that skips them (as
+    sb3-contrib's TRPO does) never treats the cost head as part of the actor. Both critics share the
+    policy's optimizer (one parameter group each); only critic losses ever reach it.
+
+    All constructor arguments are those of :class:`stable_baselines3.common.policies.ActorCriticPolicy`.
+    """
+
+    cost_value_net: nn.Sequential
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        vf_arch = self.net_arch["vf"] if isinstance(self.net_arch, dict) else self.net_arch
+        critic_features_dim = self.features_dim
+        self.cost_value_net = nn.Sequential(*create_mlp(critic_features_dim, 1, list(vf_arch), self.activation_fn))
+        if self.ortho_init:
+            # Same gains as the reward critic: sqrt(2) on the hidden layers, 1 on the output.
+            hidden, output = self.cost_value_net[:-1], self.cost_value_net[-1]
+            hidden.apply(partial(self.init_weights, gain=np.sqrt(2)))
+            output.apply(partial(self.init_weights, gain=1.0))
+        actor_critic = [p for name, p in self.named_parameters() if not name.startswith("cost_value_net.")]
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            [{"params": actor_critic}, {"params": list(self.cost_value_net.parameters())}],
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
+        )
+
+    def sample_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Sample actions and their log-probabilities, as ``forward`` does, without the critic.
+
+        For a diagonal Gaussian (the MuJoCo case) the sample and its log-density are written out
+        directly, which skips ``torch.distributions``' per-call construction and validation (a large
+        share of per-step time for small networks); the numbers are those of
+        ``DiagGaussianDistribution``. Other distributions go through ``get_distribution``.
+
+        :param obs: a batch of observations (already a tensor)
+        :return: actions (batch, *action_shape) and log-probabilities (batch,)
+        """
+        if not isinstance(self.action_dist, DiagGaussianDistribution) or self.squash_output:
+            distribution = self.get_distribution(obs)
+            actions = distribution.get_actions()
+            return actions, distribution.log_prob(actions)
+        features = super().extract_features(obs, self.pi_features_extractor)
+        mean = self.action_net(self.mlp_extractor.forward_actor(features))
+        log_std = self.log_std.expand_as(mean)
+        noise = th.randn_like(mean)
+        actions = mean + noise * th.exp(log_std)
+        log_prob = (-0.5 * noise.square() - log_std - _HALF_LOG_2PI).sum(dim=1)
+        return actions, log_prob
+
+    def _critic_features(self, obs: PyTorchObs) -> th.Tensor:
+        return super().extract_features(obs, self.vf_features_extractor)
+
+    def predict_cost_values(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: Observations (a batch)
+        :return: the estimated cost values V_C(s), shape (batch, 1)
+        """
+        return self.cost_value_net(self._critic_features(obs))
+
+    def predict_values_and_cost_values(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Both critics in one pass over the critic's features.
+
+        :param obs: Observations (a batch)
+        :return: V(s) and V_C(s), each of shape (batch, 1)
+        """
+        features = self._critic_features(obs)
+        values = self.value_net(self.mlp_extractor.forward_critic(features))
+        return values, self.cost_value_net(features)
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """:return: the parameters of both critics (reward and cost), nothing of the actor."""
+        return [p for name, p in self.named_parameters() if "value" in name or name.startswith("vf_features")]
+
+
+class MultiInputCostActorCriticPolicy(CostActorCriticPolicy, MultiInputActorCriticPolicy):
+    """:class:`CostActorCriticPolicy` for Dict observation spaces (SB3's ``CombinedExtractor``)."""
+
+
+MlpPolicy = CostActorCriticPolicy
+MultiInputPolicy = MultiInputCostActorCriticPolicy

@@ -1,0 +1,593 @@
+import copy
+import math
+from collections import deque
+from functools import partial
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.distributions import kl_divergence
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor, safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
+from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint, Linearization
+from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
+from sb3_grcpo.common.projection import PROJECTIONS, pcpo_projection, projection_is_active, quadratic_kl
+
+SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
+
+
+def read_costs(infos: list[dict[str, Any]], env: VecEnv) -> np.ndarray:
+    """
+    The per-step costs ``info["cost"]`` of one vectorised step.
+
+    :param infos: the infos returned by ``env.step``
+    :param env: the env (named in the error)
+    :return: costs, shape (n_envs,)
+    :raises ValueError: when an info has no ``"cost"`` or a cost is not finite
+    """
+    try:
+        costs = np.array([info["cost"] for info in infos], dtype=np.float64)
+    except KeyError:
+        raise ValueError(
+            f"The environment {env!r} reports no cost: constrained algorithms read a per-step cost from "
+            "info['cost'] (the Safety-Gymnasium convention). Use one of sb3_grcpo's registered ids "
+            "(e.g. 'HopperShortLeg-v4') or wrap your env in sb3_grcpo.envs.TiltCost (or your own wrapper "
+            "that sets info['cost'])."
+        ) from None
+    if not np.all(np.isfinite(costs)):
+        raise ValueError(f"The environment {env!r} reported a non-finite cost {costs.tolist()}: costs must be finite floats.")
+    return costs
+
+
+class PCPO(OnPolicyAlgorithm):
+    """
+    Projection-based Constrained Policy Optimization (PCPO), Yang et al., ICLR 2020.
+
+    Paper: https://arxiv.org/abs/2010.03152
+
+    Each update takes the TRPO step on the reward surrogate, then projects it onto the linearised
+    cost constraint ``J_c(pi) <= d`` (in the KL or the L2 metric), caps the KL of the projected step
+    and backtracks until the step keeps the KL bound and does not worsen the (surrogate) constraint.
+    The constraint is an object (:class:`~sb3_grcpo.common.constraints.CostConstraint`); PCPO uses
+    ``J_c <= cost_limit``, GRPCPO swaps in its generalized-risk constraint.
+
+    Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
+    is put on the same scale: ``b = (J_c - d) / T`` with J_c the mean undiscounted episode cost and T
+    the mean episode length of the last ``cost_window`` finished episodes.
+
+    Costs come from ``info["cost"]`` at every step; on a time-out the cost is bootstrapped with
+    gamma * V_C(terminal observation), as SB3 does for the reward. Both critics are evaluated in one
+    batched pass after each rollout (identical numbers, less time than a pass per step).
+
+    :param policy: The policy model to use ("MlpPolicy" or a :class:`CostActorCriticPolicy` subclass)
+    :param env: The environment to learn from (if registered in Gym, can be str); it must report
+        ``info["cost"]``
+    :param learning_rate: Learning rate of both critics (Adam), can be a schedule
+    :param n_steps: Steps per env per update (the buffer holds ``n_steps * n_envs`` transitions)
+    :param batch_size: Minibatch size of the critic updates
+    :param gamma: Discount factor (reward and cost)
+    :param gae_lambda: GAE's lambda (reward and cost)
+    :param cost_limit: d, the largest allowed mean episode cost J_c
+    :param projection: "kl" (project in the Fisher metric, default) or "l2" (Euclidean, the other
+        option the PCPO paper offers; it tends to meet the limit by moving the mean while the action
+        spread grows)
+    :param target_kl: delta, the trust region of the TRPO step
+    :param max_projection_kl: Cap on the KL of the whole projected step (default ``5 * target_kl``):
+        from an infeasible start PCPO's projection alone can move far
+    :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
+    :param cg_damping: Damping added to the Fisher-vector products
+    :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
+    :param line_search_max_iter: Maximal number of backtracking iterations
+    :param n_critic_updates: Epochs over the rollout for the critics per update
+    :param cost_window: K, the number of recent finished episodes J_c and T are measured on
+    :param normalize_advantage: Whether to normalise the reward advantages (cost advantages are
+        centred, not scaled, so the constraint keeps its units)
+    :param use_sde: Whether to use generalized State Dependent Exploration
+    :param sde_sample_freq: Sample a new noise matrix every n steps when using gSDE
+    :param stats_window_size: Window size for the rollout logging
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param verbose: the verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: CostActorCriticPolicy
+    rollout_buffer: CostRolloutBuffer
+    constraint: CostConstraint
+
+    def __init__(
+        self,
+        policy: str | type[CostActorCriticPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 2048,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.97,
+        cost_limit: float = 25.0,
+        projection: str = "kl",
+        target_kl: float = 0.01,
+        max_projection_kl: float | None = None,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        cost_window: int = 10,
+        normalize_advantage: bool = True,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if projection not in PROJECTIONS:
+            raise ValueError(f"Unknown projection {projection!r}: use 'kl' (the default) or 'l2'.")
+        if not math.isfinite(cost_limit) or cost_limit < 0:
+            raise ValueError(f"cost_limit must be a finite episode cost >= 0, got {cost_limit!r}.")
+        if target_kl <= 0:
+            raise ValueError(f"target_kl must be > 0, got {target_kl!r}.")
+        if max_projection_kl is not None and max_projection_kl < target_kl:
+            raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
+        if cost_window < 1:
+            raise ValueError(f"cost_window must be >= 1 episode, got {cost_window!r}.")
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            ent_coef=0.0,  # no entropy bonus in TRPO-style updates
+            vf_coef=0.0,  # the critics are optimised separately
+            max_grad_norm=0.0,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            rollout_buffer_class=CostRolloutBuffer,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            _init_setup_model=False,
+            supported_action_spaces=(spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary),
+        )
+        if self.env is not None and isinstance(self.observation_space, spaces.Dict):
+            raise ValueError("Dict observations are not supported yet: wrap the env in gymnasium's FlattenObservation.")
+        if self.env is not None and self.env.num_envs * n_steps < 2:
+            raise ValueError("n_steps * n_envs must be > 1 (advantage normalisation).")
+        self.batch_size = batch_size
+        self.cost_limit = float(cost_limit)
+        self.projection = projection
+        self.target_kl = target_kl
+        self.max_projection_kl = max_projection_kl
+        self.cg_max_steps = cg_max_steps
+        self.cg_damping = cg_damping
+        self.line_search_shrinking_factor = line_search_shrinking_factor
+        self.line_search_max_iter = line_search_max_iter
+        self.n_critic_updates = n_critic_updates
+        self.cost_window = cost_window
+        self.normalize_advantage = normalize_advantage
+        # Finished episodes' (cost, length), and the running sums of the episodes in progress.
+        self.ep_cost_buffer: deque[tuple[float, int]] | None = None
+        self._running_episode_cost: np.ndarray | None = None
+        self._running_episode_length: np.ndarray | None = None
+        self._constraint_state: dict[str, Any] = {}
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.constraint = self._build_constraint()
+        if self._constraint_state:
+            self.constraint.load_state(self._constraint_state)
+
+    def _build_constraint(self) -> CostConstraint:
+        """:return: the constraint the update projects onto (PCPO: ``J_c <= cost_limit``)."""
+        return AbsoluteCostConstraint(self.cost_limit)
+
+    @property
+    def projection_kl_bound(self) -> float:
+        """The cap on the KL of a projected step (``max_projection_kl``, default 5 x target_kl)."""
+        return self.max_projection_kl if self.max_projection_kl is not None else 5.0 * self.target_kl
+
+    def _excluded_save_params(self) -> list[str]:
+        # The constraint is rebuilt from the saved hyperparameters; its mutable state travels in
+        # ``_constraint_state``.
+        return [*super()._excluded_save_params(), "constraint"]
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        resets_env = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        n_envs = self.env.num_envs if self.env is not None else 1
+        if resets_env or self._running_episode_cost is None or len(self._running_episode_cost) != n_envs:
+            self._running_episode_cost = np.zeros(n_envs)
+            self._running_episode_length = np.zeros(n_envs, dtype=np.int64)
+        if self.ep_cost_buffer is None or reset_num_timesteps:
+            self.ep_cost_buffer = deque(maxlen=max(self._stats_window_size, self.cost_window))
+        return result
+
+    # ------------------------------------------------------------------ rollouts
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
+        """
+        Collect experiences with the current policy into a :class:`CostRolloutBuffer`, reading each
+        step's ``info["cost"]``. As SB3's, plus costs, cost bootstrapping on time-outs and the episode
+        cost accounting that J_c is measured on.
+
+        :param env: The training environment
+        :param callback: Callback called at each step (and at the beginning and end of the rollout)
+        :param rollout_buffer: Buffer to fill with rollouts
+        :param n_rollout_steps: Number of experiences to collect per environment
+        :return: True if ``n_rollout_steps`` were collected, False if a callback stopped the rollout
+        """
+        assert self._last_obs is not None, "No previous observation was provided"
+        assert isinstance(rollout_buffer, CostRolloutBuffer), "PCPO needs a CostRolloutBuffer"
+        assert self._running_episode_cost is not None and self._running_episode_length is not None
+        assert self.ep_cost_buffer is not None
+        self.policy.set_training_mode(False)
+
+        n_steps = 0
+        rollout_buffer.reset()
+        if self.use_sde:
+            self.policy.reset_noise(env.num_envs)
+
+        callback.on_rollout_start()
+
+        while n_steps < n_rollout_steps:
+            if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
+                self.policy.reset_noise(env.num_envs)
+
+            with th.no_grad():
+                # Only the actor runs per step; the critics run once, batched, after the rollout.
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
+                actions_tensor, log_probs = self.policy.sample_actions(obs_tensor)
+            actions = actions_tensor.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+
+            clipped_actions = actions
+            if isinstance(self.action_space, spaces.Box):
+                if self.policy.squash_output:
+                    clipped_actions = self.policy.unscale_action(clipped_actions)
+                else:
+                    clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            costs = read_costs(infos, env)
+
+            self.num_timesteps += env.num_envs
+
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+
+            self._update_info_buffer(infos, dones)
+            self._update_cost_accounting(costs, dones)
+            n_steps += 1
+
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.reshape(-1, 1)
+
+            # Time-outs: bootstrap reward and cost with the critics (see SB3 GitHub issue #633).
+            for idx, done in enumerate(dones):
+                if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated", False):
+                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
+                    with th.no_grad():
+                        terminal_value, terminal_cost_value = self.policy.predict_values_and_cost_values(terminal_obs)  # type: ignore[arg-type]
+                    rewards[idx] += self.gamma * terminal_value.item()
+                    costs[idx] += self.gamma * terminal_cost_value.item()
+
+            rollout_buffer.add(
+                self._last_obs,  # type: ignore[arg-type]
+                actions,
+                rewards,
+                self._last_episode_starts,  # type: ignore[arg-type]
+                None,
+                log_probs,
+                cost=costs,
+            )
+            self._last_obs = new_obs  # type: ignore[assignment]
+            self._last_episode_starts = dones
+
+        self._evaluate_critics(rollout_buffer, new_obs, dones)
+
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def _evaluate_critics(self, rollout_buffer: CostRolloutBuffer, last_obs: np.ndarray, dones: np.ndarray) -> None:
+        """Both critics on every stored observation and the last one, in one pass; then GAE."""
+        n_stored = rollout_buffer.buffer_size * rollout_buffer.n_envs
+        stored = rollout_buffer.observations.reshape((n_stored, *rollout_buffer.obs_shape))
+        all_obs = np.concatenate([stored, np.asarray(last_obs).reshape((rollout_buffer.n_envs, *rollout_buffer.obs_shape))])
+        with th.no_grad():
+            values, cost_values = self.policy.predict_values_and_cost_values(obs_as_tensor(all_obs, self.device))
+        values, cost_values = values.flatten(), cost_values.flatten()
+        rollout_buffer.set_values(values[:n_stored].cpu().numpy(), cost_values[:n_stored].cpu().numpy())
+        rollout_buffer.compute_returns_and_advantage(
+            last_values=values[n_stored:], dones=dones, last_cost_values=cost_values[n_stored:]
+        )
+
+    def _update_cost_accounting(self, costs: np.ndarray, dones: np.ndarray) -> None:
+        """Running episode costs and lengths; finished episodes go to ``ep_cost_buffer``."""
+        assert self._running_episode_cost is not None and self._running_episode_length is not None
+        assert self.ep_cost_buffer is not None
+        self._running_episode_cost += costs
+        self._running_episode_length += 1
+        for idx in np.flatnonzero(dones):
+            self.ep_cost_buffer.append((float(self._running_episode_cost[idx]), int(self._running_episode_length[idx])))
+            self._running_episode_cost[idx] = 0.0
+            self._running_episode_length[idx] = 0
+
+    def episode_cost_estimate(self) -> tuple[float, float, int]:
+        """
+        J_c(pi_k) and T: the mean undiscounted cost and the mean length of the last ``cost_window``
+        finished episodes (one rollout ends too few episodes for a stable estimate). Before any
+        episode has finished, the episodes in progress stand in (their cost so far: a lower bound).
+
+        :return: (J_c, T, number of finished episodes the estimate rests on)
+        """
+        assert self.ep_cost_buffer is not None and self._running_episode_cost is not None
+        recent = list(self.ep_cost_buffer)[-self.cost_window :]
+        if recent:
+            costs, lengths = zip(*recent, strict=True)
+            return float(np.mean(costs)), float(np.mean(lengths)), len(recent)
+        assert self._running_episode_length is not None
+        return float(np.mean(self._running_episode_cost)), float(max(np.mean(self._running_episode_length), 1.0)), 0
+
+    # ------------------------------------------------------------------ update
+    def _actor_parameters(self, kl_div: th.Tensor) -> tuple[list[nn.Parameter], th.Tensor]:
+        """
+        :return: the parameters the KL depends on (the actor; critics' names contain "value" and are
+            skipped as in sb3-contrib's TRPO) and the KL's flat gradient with its graph
+        """
+        candidates = [param for name, param in self.policy.named_parameters() if "value" not in name and param.requires_grad]
+        grads = th.autograd.grad(kl_div, candidates, create_graph=True, allow_unused=True)
+        actor_params = [param for param, grad in zip(candidates, grads, strict=True) if grad is not None]
+        grad_kl = th.cat([grad.reshape(-1) for grad in grads if grad is not None])
+        return actor_params, grad_kl
+
+    def hessian_vector_product(
+        self, params: list[nn.Parameter], grad_kl: th.Tensor, vector: th.Tensor, retain_graph: bool = True
+    ) -> th.Tensor:
+        """
+        Fisher-vector product H v (Hessian of the mean KL, plus ``cg_damping * v``).
+
+        :param params: actor parameters
+        :param grad_kl: flat gradient of the mean KL, built with ``create_graph=True``
+        :param vector: v
+        :param retain_graph: keep the graph for further products
+        """
+        return flat_grad((grad_kl * vector).sum(), params, retain_graph=retain_graph) + self.cg_damping * vector
+
+    def _surrogates(
+        self, data: CostRolloutBufferSamples, actions: th.Tensor, advantages: th.Tensor, cost_advantages: th.Tensor, old_distribution: Any
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:return: reward surrogate, cost surrogate (per-step means) and the mean KL to the old policy."""
+        distribution = self.policy.get_distribution(data.observations)
+        ratio = th.exp(distribution.log_prob(actions) - data.old_log_prob)
+        kl_div = kl_divergence(distribution, old_distribution).mean()
+        return (advantages * ratio).mean(), (cost_advantages * ratio).mean(), kl_div
+
+    @staticmethod
+    def _set_flat(params: list[nn.Parameter], originals: list[th.Tensor], flat_step: th.Tensor) -> None:
+        start = 0
+        for param, original in zip(params, originals, strict=True):
+            n_params = param.numel()
+            param.data.copy_(original + flat_step[start : start + n_params].view_as(param))
+            start += n_params
+
+    def train(self) -> None:
+        """One PCPO update on the collected rollout: TRPO step, projection, backtracking, critics."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+
+        data: CostRolloutBufferSamples = next(self.rollout_buffer.get(batch_size=None))
+        actions = data.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else data.actions
+        advantages = data.advantages
+        if self.normalize_advantage:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        # Centred, not scaled: the cost surrogate keeps its units, so b can be compared with it.
+        cost_advantages = data.cost_advantages - data.cost_advantages.mean()
+
+        with th.no_grad():
+            old_distribution = copy.copy(self.policy.get_distribution(data.observations))
+        reward_surrogate, cost_surrogate, kl_div = self._surrogates(data, actions, advantages, cost_advantages, old_distribution)
+
+        actor_params, grad_kl = self._actor_parameters(kl_div)
+        g = flat_grad(reward_surrogate, actor_params, retain_graph=True)
+        a = flat_grad(cost_surrogate, actor_params, retain_graph=True)
+        hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
+
+        episode_cost, episode_length, n_window = self.episode_cost_estimate()
+        linearization = self.constraint.linearize(episode_cost, episode_length)
+        a_eff = linearization.gradient_scale * a
+        b = linearization.b
+
+        x = conjugate_gradient_solver(hvp, g, max_iter=self.cg_max_steps)
+        active = linearization.recovery or projection_is_active(x, g, a_eff, b, self.target_kl)
+        p = conjugate_gradient_solver(hvp, a_eff, max_iter=self.cg_max_steps) if active and (self.projection == "kl" or linearization.recovery) else None
+        if linearization.recovery:
+            # A violated constraint with a flat map: a pure natural-gradient step down the cost.
+            assert p is not None
+            s = float(th.dot(a_eff, p))
+            step = -math.sqrt(2.0 * self.target_kl / s) * p if s > 0 else th.zeros_like(x)
+        else:
+            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection)
+
+        kl_bound = self.projection_kl_bound if active else self.target_kl
+        projection_kl_raw = quadratic_kl(step, hvp(step, retain_graph=False))
+        if projection_kl_raw > kl_bound:
+            step = step * math.sqrt(kl_bound / projection_kl_raw)
+
+        accepted_fraction, kl_taken = self._backtrack(
+            data, actions, advantages, cost_advantages, old_distribution, actor_params, step, kl_bound,
+            reward_surrogate.item(), b, linearization,
+        )
+
+        value_loss, cost_value_loss = self._train_critics(actor_params)
+        self.constraint.update(episode_cost)
+        self._constraint_state = self.constraint.state()
+        self._n_updates += 1
+
+        buffer = self.rollout_buffer
+        self.logger.record("train/value_loss", value_loss)
+        self.logger.record("train/cost_value_loss", cost_value_loss)
+        self.logger.record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
+        self.logger.record("train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten()))
+        self.logger.record("train/policy_objective", reward_surrogate.item())
+        self.logger.record("train/episode_cost", episode_cost)
+        self.logger.record("train/episode_length", episode_length)
+        self.logger.record("train/cost_window_episodes", n_window)
+        self.logger.record("train/b", b)
+        self.logger.record("train/projection_active", float(active))
+        self.logger.record("train/recovery", float(linearization.recovery))
+        self.logger.record("train/projection_kl_raw", projection_kl_raw)
+        self.logger.record("train/kl", kl_taken)
+        self.logger.record("train/step_fraction", accepted_fraction)
+        self.logger.record("train/is_line_search_success", float(accepted_fraction > 0))
+        for key, value in self.constraint.log_values().items():
+            self.logger.record(key, value)
+        if hasattr(self.policy, "log_std"):
+            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+
+    def _backtrack(
+        self,
+        data: CostRolloutBufferSamples,
+        actions: th.Tensor,
+        advantages: th.Tensor,
+        cost_advantages: th.Tensor,
+        old_distribution: Any,
+        actor_params: list[nn.Parameter],
+        step: th.Tensor,
+        kl_bound: float,
+        old_reward_surrogate: float,
+        b: float,
+        linearization: Linearization,
+    ) -> tuple[float, float]:
+        """
+        Safeguarded backtracking along the projected step: accept the first fraction whose measured
+        KL is within ``kl_bound`` and whose surrogate constraint value ``b + scale * dLc`` is not worse
+        than ``max(b, 0)`` (a feasible policy stays feasible, an infeasible one does not get worse);
+        from a feasible start the reward surrogate must also improve (TRPO's rule). If no fraction
+        passes, the parameters are left unchanged.
+
+        :return: the accepted step fraction (0 if none) and the KL taken
+        """
+        originals = [param.detach().clone() for param in actor_params]
+        fraction = 1.0
+        with th.no_grad():
+            for _ in range(self.line_search_max_iter):
+                self._set_flat(actor_params, originals, fraction * step)
+                reward_surrogate, cost_surrogate, kl_div = self._surrogates(data, actions, advantages, cost_advantages, old_distribution)
+                constraint_after = b + linearization.gradient_scale * cost_surrogate.item()
+                kl_ok = kl_div.item() <= kl_bound
+                constraint_ok = constraint_after <= max(b, 0.0) + 1e-8
+                reward_ok = b > 0 or linearization.recovery or reward_surrogate.item() > old_reward_surrogate
+                if kl_ok and constraint_ok and reward_ok:
+                    return fraction, kl_div.item()
+                fraction *= self.line_search_shrinking_factor
+            self._set_flat(actor_params, originals, th.zeros_like(step))
+        return 0.0, 0.0
+
+    def _train_critics(self, actor_params: list[nn.Parameter]) -> tuple[float, float]:
+        """Regress V on the reward returns and V_C on the cost returns (one joint loss per minibatch)."""
+        value_losses, cost_value_losses = [], []
+        for _ in range(self.n_critic_updates):
+            for batch in self.rollout_buffer.get(self.batch_size):
+                values, cost_values = self.policy.predict_values_and_cost_values(batch.observations)
+                value_loss = F.mse_loss(values.flatten(), batch.returns)
+                cost_value_loss = F.mse_loss(cost_values.flatten(), batch.cost_returns)
+                self.policy.optimizer.zero_grad()
+                (value_loss + cost_value_loss).backward()
+                for param in actor_params:  # shared layers must not move outside the trust region
+                    param.grad = None
+                self.policy.optimizer.step()
+                value_losses.append(value_loss.item())
+                cost_value_losses.append(cost_value_loss.item())
+        return float(np.mean(value_losses)), float(np.mean(cost_value_losses))
+
+    def fit_cost_critic(self, observations: np.ndarray, cost_returns: np.ndarray, n_epochs: int = 10) -> float:
+        """
+        Regress the cost critic V_C alone on given (observation, cost-return) pairs, e.g. to warm-start
+        it on reference rollouts.
+
+        :param observations: observations as the policy sees them, shape (N, *obs_shape)
+        :param cost_returns: targets, shape (N,)
+        :param n_epochs: passes over the data in minibatches of ``batch_size``
+        :return: the last epoch's mean loss
+        """
+        obs = obs_as_tensor(np.asarray(observations, dtype=np.float32), self.device)
+        targets = th.as_tensor(np.asarray(cost_returns, dtype=np.float32), device=self.device)
+        cost_params = list(self.policy.cost_value_net.parameters())
+        optimizer = th.optim.Adam(cost_params, lr=self.lr_schedule(1.0))
+        losses: list[float] = []
+        for _ in range(n_epochs):
+            losses = []
+            for idx in th.randperm(len(targets)).split(self.batch_size):
+                loss = F.mse_loss(self.policy.predict_cost_values(obs[idx]).flatten(), targets[idx])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                losses.append(loss.item())
+        return float(np.mean(losses)) if losses else math.nan
+
+    # ------------------------------------------------------------------ logging
+    def dump_logs(self, iteration: int = 0) -> None:
+        if self.ep_cost_buffer:
+            costs = [cost for cost, _ in self.ep_cost_buffer]
+            lengths = [length for _, length in self.ep_cost_buffer]
+            self.logger.record("rollout/ep_cost_mean", safe_mean(costs))
+            self.logger.record("rollout/violation_rate", float(np.mean(np.asarray(costs) > 0)))
+            self.logger.record("rollout/step_violation_rate", float(np.sum(costs) / max(np.sum(lengths), 1)))
+        super().dump_logs(iteration)
+
+    def learn(
+        self: SelfPCPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "PCPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfPCPO:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

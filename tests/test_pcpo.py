@@ -1,0 +1,182 @@
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import TRPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from toy_envs import ConstrainedBanditEnv
+
+from sb3_grcpo import PCPO
+from sb3_grcpo.common.buffers import CostRolloutBuffer, compute_gae
+
+HORIZON = 20
+COST_LIMIT = 4.0
+# PCPO oscillates around its limit; the tolerance below is 1.5 cost units, 7.5% of the horizon.
+COST_TOLERANCE = 1.5
+
+
+def reference_gae(signal, values, episode_starts, last_values, dones, gamma, lam):
+    """GAE written the long way: A_t = sum_l (gamma lam)^l delta_{t+l} until the episode ends."""
+    n_steps, n_envs = signal.shape
+    next_values = np.vstack([values[1:], last_values[None]])
+    next_non_terminal = np.vstack([1.0 - episode_starts[1:], (1.0 - dones)[None]])
+    deltas = signal + gamma * next_values * next_non_terminal - values
+    advantages = np.zeros_like(signal)
+    for env in range(n_envs):
+        for t in range(n_steps):
+            total, weight = 0.0, 1.0
+            for k in range(t, n_steps):
+                total += weight * deltas[k, env]
+                if next_non_terminal[k, env] == 0.0:
+                    break
+                weight *= gamma * lam
+            advantages[t, env] = total
+    return advantages
+
+
+def stochastic_episode_costs(model, env, n_steps=500):
+    obs = env.reset()
+    cost, reward = np.zeros(env.num_envs), np.zeros(env.num_envs)
+    costs, rewards = [], []
+    for _ in range(n_steps):
+        action, _ = model.predict(obs, deterministic=False)
+        obs, rew, dones, infos = env.step(action)
+        cost += [info["cost"] for info in infos]
+        reward += rew
+        for idx in np.flatnonzero(dones):
+            costs.append(cost[idx])
+            rewards.append(reward[idx])
+            cost[idx] = reward[idx] = 0.0
+    return float(np.mean(costs)), float(np.mean(rewards))
+
+
+def make_env(n_envs=4, seed=0, **kwargs):
+    return make_vec_env(ConstrainedBanditEnv, n_envs=n_envs, seed=seed, env_kwargs=kwargs)
+
+
+TOY_KWARGS = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5))
+
+
+def test_cost_gae_matches_reference_with_episode_boundaries():
+    rng = np.random.default_rng(0)
+    n_steps, n_envs = 30, 3
+    costs = rng.integers(0, 2, size=(n_steps, n_envs)).astype(np.float32)
+    values = rng.normal(size=(n_steps, n_envs)).astype(np.float32)
+    starts = (rng.random((n_steps, n_envs)) < 0.15).astype(np.float32)
+    last_values = rng.normal(size=n_envs).astype(np.float32)
+    dones = np.array([True, False, True])
+    adv, ret = compute_gae(costs, values, starts, last_values, dones, 0.99, 0.97)
+    expected = reference_gae(costs, values, starts, last_values, dones.astype(np.float32), 0.99, 0.97)
+    np.testing.assert_allclose(adv, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, expected + values, rtol=1e-5, atol=1e-5)
+
+
+def test_rollout_cost_buffer_and_timeout_bootstrap():
+    env = make_env(n_envs=2, horizon=7)
+    model = PCPO("MlpPolicy", env, n_steps=16, batch_size=16, gamma=0.9, gae_lambda=0.8, policy_kwargs=dict(net_arch=[8]), seed=1)
+    model.learn(32)  # two rollouts, so the second starts mid-episode
+    buffer = model.rollout_buffer
+    assert isinstance(buffer, CostRolloutBuffer)
+    assert model.ep_cost_buffer is not None and len(model.ep_cost_buffer) == 4  # 2 envs x 2 finished episodes
+    # Recompute what the buffer should hold from its own raw data (before the swap done by get()).
+    model.collect_rollouts(model.env, model._init_callback(None), buffer, n_rollout_steps=16)
+    costs = buffer.costs.copy()
+    # At time-outs the stored cost = raw cost + gamma * V_C(terminal obs); the terminal obs is [1.0].
+    with th.no_grad():
+        terminal_cost_value = model.policy.predict_cost_values(th.tensor([[1.0]])).item()
+    time_out_rows = np.argwhere(buffer.episode_starts[1:] == 1.0)
+    assert len(time_out_rows) > 0
+    for step, env_idx in time_out_rows:
+        raw = costs[step, env_idx] - 0.9 * terminal_cost_value
+        assert raw == pytest.approx(0.0, abs=1e-5) or raw == pytest.approx(1.0, abs=1e-5)
+    # The buffer's cost advantages are exactly GAE of the stored costs and the batched critic values.
+    with th.no_grad():
+        last_cost_values = model.policy.predict_cost_values(th.as_tensor(model._last_obs)).numpy().flatten()
+        stored_obs = th.as_tensor(buffer.observations.reshape(-1, 1))
+        np.testing.assert_allclose(model.policy.predict_cost_values(stored_obs).numpy().reshape(16, 2), buffer.cost_values, atol=1e-6)
+    expected = reference_gae(costs, buffer.cost_values, buffer.episode_starts, last_cost_values, model._last_episode_starts.astype(np.float32), 0.9, 0.8)
+    np.testing.assert_allclose(buffer.cost_advantages, expected, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pcpo_meets_limit_that_trpo_ignores(seed):
+    th.manual_seed(seed)
+    trpo = TRPO("MlpPolicy", make_env(seed=seed), seed=seed, **TOY_KWARGS).learn(8000)
+    pcpo = PCPO("MlpPolicy", make_env(seed=seed), seed=seed, cost_limit=COST_LIMIT, **TOY_KWARGS).learn(8000)
+    trpo_cost, _ = stochastic_episode_costs(trpo, make_env(seed=100 + seed))
+    pcpo_cost, pcpo_reward = stochastic_episode_costs(pcpo, make_env(seed=100 + seed))
+    assert trpo_cost > 18.0  # the unconstrained optimum violates on nearly every step
+    assert pcpo_cost <= COST_LIMIT + COST_TOLERANCE
+    assert pcpo_reward > -12.0  # well above the trivially safe answer (always -1): -20
+
+
+def test_l2_projection_also_constrains():
+    pcpo = PCPO("MlpPolicy", make_env(seed=2), seed=2, cost_limit=COST_LIMIT, projection="l2", **TOY_KWARGS).learn(8000)
+    cost, reward = stochastic_episode_costs(pcpo, make_env(seed=102))
+    assert cost <= COST_LIMIT + COST_TOLERANCE
+    assert reward > -HORIZON
+
+
+def test_save_load_identical_actions_and_resume(tmp_path):
+    env = make_env(n_envs=2)
+    model = PCPO("MlpPolicy", env, n_steps=50, cost_limit=3.0, policy_kwargs=dict(net_arch=[8]), seed=0)
+    model.learn(300)
+    model.save(tmp_path / "pcpo")
+    loaded = PCPO.load(tmp_path / "pcpo", env=make_env(n_envs=2))
+    obs = np.linspace(0, 1, 9, dtype=np.float32).reshape(-1, 1)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    with th.no_grad():
+        th.testing.assert_close(model.policy.predict_cost_values(th.as_tensor(obs)), loaded.policy.predict_cost_values(th.as_tensor(obs)))
+    saved_state = model.policy.optimizer.state_dict()["state"]
+    loaded_state = loaded.policy.optimizer.state_dict()["state"]
+    assert saved_state.keys() == loaded_state.keys() and len(saved_state) > 0
+    for key in saved_state:
+        th.testing.assert_close(saved_state[key]["exp_avg"], loaded_state[key]["exp_avg"])
+    assert loaded.cost_limit == 3.0 and loaded.constraint.cost_limit == 3.0
+    assert list(loaded.ep_cost_buffer) == list(model.ep_cost_buffer)
+    before = loaded.num_timesteps
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == before + 100
+    assert loaded._n_updates == model._n_updates + 1
+
+
+def test_vecnormalize_progress_bar_tensorboard_and_logged_keys(tmp_path):
+    env = VecNormalize(make_env(n_envs=2), norm_reward=True)
+    model = PCPO("MlpPolicy", env, n_steps=40, policy_kwargs=dict(net_arch=[8]), seed=0, tensorboard_log=str(tmp_path / "tb"))
+    model.learn(160, progress_bar=True)
+    assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
+    model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    model.learn(240, reset_num_timesteps=False)  # train/ keys reach the csv from the second dump on
+    header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ["rollout/ep_cost_mean", "rollout/violation_rate", "train/cost_value_loss", "train/kl",
+                "train/projection_active", "train/b", "train/projection_kl_raw", "train/step_fraction"]:
+        assert key in header, key
+
+
+def test_env_without_cost_is_refused_at_first_step():
+    model = PCPO("MlpPolicy", make_env(n_envs=1, report_cost=False), n_steps=8, batch_size=8)
+    with pytest.raises(ValueError, match="TiltCost"):
+        model.learn(8)
+    assert model._n_updates == 0
+
+
+def test_nan_cost_is_refused():
+    model = PCPO("MlpPolicy", make_env(n_envs=1, nan_cost=True), n_steps=8, batch_size=8)
+    with pytest.raises(ValueError, match="non-finite cost"):
+        model.learn(8)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(cost_limit=-1.0), "cost_limit"),
+        (dict(projection="l1"), "Unknown projection"),
+        (dict(target_kl=0.0), "target_kl"),
+        (dict(max_projection_kl=0.001), "max_projection_kl"),
+        (dict(cost_window=0), "cost_window"),
+    ],
+)
+def test_bad_hyperparameters_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        PCPO("MlpPolicy", DummyVecEnv([ConstrainedBanditEnv]), **kwargs)

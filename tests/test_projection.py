@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_grcpo.common.constraints import AbsoluteCostConstraint, per_step_violation
+from sb3_grcpo.common.projection import pcpo_projection, projection_is_active, quadratic_kl, trpo_step_size
+
+TARGET_KL = 0.01
+
+
+def random_problem(seed: int, dim: int = 12):
+    """A random positive-definite H with gradients g and a; x and p by a dense solve."""
+    gen = th.Generator().manual_seed(seed)
+    m = th.randn(dim, dim, generator=gen, dtype=th.float64)
+    h = m @ m.T + 0.5 * th.eye(dim, dtype=th.float64)
+    g = th.randn(dim, generator=gen, dtype=th.float64)
+    a = th.randn(dim, generator=gen, dtype=th.float64)
+    x = th.linalg.solve(h, g)
+    p = th.linalg.solve(h, a)
+    return h, g, a, x, p
+
+
+def dense_projection(h, d_half, a, b, metric):
+    """argmin_d 0.5 (d - d_half)^T L (d - d_half) s.t. a.d + b <= 0, by the KKT system (dense solve)."""
+    if float(a @ d_half) + b <= 0:
+        return d_half
+    n = len(a)
+    kkt = th.zeros(n + 1, n + 1, dtype=th.float64)
+    kkt[:n, :n] = h if metric == "kl" else th.eye(n, dtype=th.float64)
+    kkt[:n, n] = a
+    kkt[n, :n] = a
+    rhs = th.cat([kkt[:n, :n] @ d_half, th.tensor([-b], dtype=th.float64)])
+    return th.linalg.solve(kkt, rhs)[:n]
+
+
+@pytest.mark.parametrize("kind", ["kl", "l2"])
+@pytest.mark.parametrize("seed", range(8))
+def test_projection_lands_on_plane_when_trpo_step_violates(kind, seed):
+    h, g, a, x, p = random_problem(seed)
+    step = trpo_step_size(x, g, TARGET_KL)
+    # Choose b so that the TRPO step violates the linearised constraint by a clear margin.
+    b = -step * float(a @ x) + 0.05
+    assert projection_is_active(x, g, a, b, TARGET_KL)
+    d = pcpo_projection(x, p, g, a, b, TARGET_KL, kind=kind)
+    assert float(a @ d) + b == pytest.approx(0.0, abs=1e-10)
+    expected = dense_projection(h, step * x, a, b, kind)
+    th.testing.assert_close(d, expected, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["kl", "l2"])
+@pytest.mark.parametrize("seed", range(8))
+def test_projection_leaves_feasible_trpo_step_unchanged(kind, seed):
+    _, g, a, x, p = random_problem(seed)
+    step = trpo_step_size(x, g, TARGET_KL)
+    b = -step * float(a @ x) - 0.05
+    assert not projection_is_active(x, g, a, b, TARGET_KL)
+    d = pcpo_projection(x, p, g, a, b, TARGET_KL, kind=kind)
+    th.testing.assert_close(d, step * x)
+
+
+def test_trpo_step_has_target_kl_in_quadratic_model():
+    h, g, _, x, _ = random_problem(3)
+    d = trpo_step_size(x, g, TARGET_KL) * x
+    assert quadratic_kl(d, h @ d) == pytest.approx(TARGET_KL, rel=1e-10)
+
+
+def test_infeasible_start_moves_even_without_reward_gradient():
+    h, _, a, _, p = random_problem(5)
+    zero = th.zeros_like(a)
+    d = pcpo_projection(zero, p, zero, a, 0.3, TARGET_KL, kind="kl")
+    assert float(a @ d) + 0.3 == pytest.approx(0.0, abs=1e-10)
+    th.testing.assert_close(d, -(0.3 / float(a @ p)) * p)
+
+
+def test_projection_rejects_unknown_kind_and_missing_p():
+    _, g, a, x, _ = random_problem(0)
+    with pytest.raises(ValueError, match="Unknown projection"):
+        pcpo_projection(x, None, g, a, 0.0, TARGET_KL, kind="l1")
+    with pytest.raises(ValueError, match="needs p"):
+        pcpo_projection(x, None, g, a, 1.0, TARGET_KL, kind="kl")
+
+
+def test_absolute_constraint_puts_b_on_the_per_step_scale():
+    constraint = AbsoluteCostConstraint(25.0)
+    lin = constraint.linearize(episode_cost=45.0, episode_length=200.0)
+    assert lin.b == pytest.approx(0.1)
+    assert lin.gradient_scale == 1.0
+    assert per_step_violation(10.0, 25.0, 0.0) == pytest.approx(-15.0)  # T floored at one step
+    with pytest.raises(ValueError, match="cost_limit"):
+        AbsoluteCostConstraint(-1.0)
+    with pytest.raises(ValueError, match="cost_limit"):
+        AbsoluteCostConstraint(float(np.nan))
