@@ -5,9 +5,10 @@ Importing the package registers the morphology-variant environment ids
 """
 
 from sb3_grcpo.envs import register_envs
+from sb3_grcpo.grpcpo import GRPCPO
 from sb3_grcpo.pcpo import PCPO
 from sb3_grcpo.version import __version__
 
 register_envs()
 
-__all__ = ["PCPO", "__version__"]
+__all__ = ["GRPCPO", "PCPO", "__version__"]

@@ -2,12 +2,14 @@ import copy
 import math
 from collections import deque
 from functools import partial
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import kl_divergence
@@ -19,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_grcpo.common.source import copy_source_weights, load_source_model, resolve_source, source_policy_kwargs, wrap_target_env
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint, Linearization
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
@@ -79,6 +82,10 @@ class PCPO(OnPolicyAlgorithm):
     :param gamma: Discount factor (reward and cost)
     :param gae_lambda: GAE's lambda (reward and cost)
     :param cost_limit: d, the largest allowed mean episode cost J_c
+    :param source: PPO checkpoint to start from (fine-tuning): a zip, or a run folder holding the zip
+        and ``vecnormalize.pkl`` (the RL Zoo layout works); its ``policy_kwargs`` are reproduced, the
+        actor and reward critic copied, its VecNormalize statistics loaded. None: random initialisation
+    :param vec_normalize_path: VecNormalize statistics of the source (found next to the zip when None)
     :param projection: "kl" (project in the Fisher metric, default) or "l2" (Euclidean, the other
         option the PCPO paper offers; it tends to meet the limit by moving the mean while the action
         spread grows)
@@ -119,6 +126,8 @@ class PCPO(OnPolicyAlgorithm):
         gamma: float = 0.99,
         gae_lambda: float = 0.97,
         cost_limit: float = 25.0,
+        source: str | Path | None = None,
+        vec_normalize_path: str | Path | None = None,
         projection: str = "kl",
         target_kl: float = 0.01,
         max_projection_kl: float | None = None,
@@ -149,6 +158,15 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
         if cost_window < 1:
             raise ValueError(f"cost_window must be >= 1 episode, got {cost_window!r}.")
+        self.source = None if source is None else str(source)
+        source_model = None
+        checkpoint_path = self._checkpoint_to_load() if _init_setup_model else None
+        if checkpoint_path is not None:
+            checkpoint = resolve_source(checkpoint_path, vec_normalize_path)
+            source_model = load_source_model(checkpoint)
+            env = wrap_target_env(env, source_model, checkpoint.vec_normalize_path, where=checkpoint_path)
+            if self.source is not None:
+                policy_kwargs = source_policy_kwargs(source_model, policy_kwargs)
         super().__init__(
             policy,
             env,
@@ -194,6 +212,32 @@ class PCPO(OnPolicyAlgorithm):
         self._constraint_state: dict[str, Any] = {}
         if _init_setup_model:
             self._setup_model()
+            if source_model is not None:
+                self._adopt_source(source_model)
+
+    # ------------------------------------------------------------------ source
+    @classmethod
+    def load_source(
+        cls: type[SelfPCPO], path: str | Path, env: GymEnv | str, vec_normalize_path: str | Path | None = None, **kwargs: Any
+    ) -> SelfPCPO:
+        """
+        Build the algorithm from a PPO checkpoint: the checkpoint's network (``policy_kwargs``), its actor
+        and reward critic copied (outputs identical before any update), its VecNormalize statistics loaded.
+
+        :param path: PPO zip or run folder (the zoo's ``logs/ppo/{env}_{id}`` works)
+        :param env: the target env (an id such as "HopperShortLeg-v4", a gym.Env or a VecEnv)
+        :param vec_normalize_path: VecNormalize statistics (found next to the zip when None)
+        :param kwargs: the algorithm's other hyperparameters
+        """
+        return cls("MlpPolicy", env, source=path, vec_normalize_path=vec_normalize_path, **kwargs)
+
+    def _checkpoint_to_load(self) -> str | None:
+        """:return: the checkpoint whose spaces and VecNormalize statistics the env must carry."""
+        return self.source
+
+    def _adopt_source(self, source_model: PPO) -> None:
+        """Copy the source's actor and reward critic into the policy."""
+        copy_source_weights(self.policy, source_model, where=str(self.source))
 
     # ------------------------------------------------------------------ set-up
     def _setup_model(self) -> None:
@@ -523,21 +567,29 @@ class PCPO(OnPolicyAlgorithm):
         return 0.0, 0.0
 
     def _train_critics(self, actor_params: list[nn.Parameter]) -> tuple[float, float]:
-        """Regress V on the reward returns and V_C on the cost returns (one joint loss per minibatch)."""
+        """
+        Regress V on the reward returns and V_C on the cost returns: ``n_critic_updates`` epochs of
+        shuffled minibatches, one joint loss per minibatch (the critics share no parameters, so the
+        sum trains each on its own target). The data are made tensors once, not per minibatch.
+        """
+        buffer = self.rollout_buffer
+        observations = buffer.to_torch(buffer.observations)
+        returns = buffer.to_torch(buffer.returns.flatten())
+        cost_returns = buffer.to_torch(buffer.cost_returns.flatten())
         value_losses, cost_value_losses = [], []
         for _ in range(self.n_critic_updates):
-            for batch in self.rollout_buffer.get(self.batch_size):
-                values, cost_values = self.policy.predict_values_and_cost_values(batch.observations)
-                value_loss = F.mse_loss(values.flatten(), batch.returns)
-                cost_value_loss = F.mse_loss(cost_values.flatten(), batch.cost_returns)
+            for idx in th.randperm(len(returns), device=self.device).split(self.batch_size):
+                values, cost_values = self.policy.predict_values_and_cost_values(observations[idx])
+                value_loss = F.mse_loss(values.flatten(), returns[idx])
+                cost_value_loss = F.mse_loss(cost_values.flatten(), cost_returns[idx])
                 self.policy.optimizer.zero_grad()
                 (value_loss + cost_value_loss).backward()
                 for param in actor_params:  # shared layers must not move outside the trust region
                     param.grad = None
                 self.policy.optimizer.step()
-                value_losses.append(value_loss.item())
-                cost_value_losses.append(cost_value_loss.item())
-        return float(np.mean(value_losses)), float(np.mean(cost_value_losses))
+                value_losses.append(value_loss.detach())
+                cost_value_losses.append(cost_value_loss.detach())
+        return th.stack(value_losses).mean().item(), th.stack(cost_value_losses).mean().item()
 
     def fit_cost_critic(self, observations: np.ndarray, cost_returns: np.ndarray, n_epochs: int = 10) -> float:
         """

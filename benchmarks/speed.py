@@ -1,0 +1,81 @@
+"""
+Training throughput of PCPO and GRPCPO against sb3-contrib's TRPO and SB3's PPO, interleaved in one run.
+
+Each repeat trains every algorithm once for the same number of steps on the same env, net and
+``n_steps`` (so machine noise hits all alike); the table reports median steps/s and the ratio to
+TRPO measured in the same run. One torch thread, DummyVecEnv.
+
+    python benchmarks/speed.py --env HopperShortLeg-v4 --n-envs 1 8 --steps 8192 --repeats 3
+"""
+
+import argparse
+import csv
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch as th
+from sb3_contrib import TRPO
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+
+import sb3_grcpo  # noqa: F401  (registers the env ids)
+from sb3_grcpo import PCPO
+
+
+def build(name: str, env_id: str, n_envs: int, n_steps_total: int, seed: int):
+    env = make_vec_env(env_id, n_envs=n_envs, seed=seed)
+    n_steps = max(n_steps_total // n_envs, 1)
+    common = dict(n_steps=n_steps, seed=seed, device="cpu", policy_kwargs=dict(net_arch=[64, 64]))
+    if name == "TRPO":
+        return TRPO("MlpPolicy", env, batch_size=128, **common)
+    if name == "PPO":
+        return PPO("MlpPolicy", env, batch_size=64, **common)
+    if name == "PCPO":
+        return PCPO("MlpPolicy", env, batch_size=128, **common)
+    raise ValueError(name)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HopperShortLeg-v4")
+    parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 8])
+    parser.add_argument("--steps", type=int, default=8192, help="training steps per measurement")
+    parser.add_argument("--batch", type=int, default=2048, help="samples per update (n_steps * n_envs)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--algos", nargs="+", default=["PCPO", "TRPO", "PPO"])
+    parser.add_argument("--out", default="benchmarks/results/speed.csv")
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+
+    rows = []
+    for n_envs in args.n_envs:
+        samples: dict[str, list[float]] = {name: [] for name in args.algos}
+        for repeat in range(args.repeats):
+            for name in args.algos:
+                model = build(name, args.env, n_envs, args.batch, seed=repeat)
+                start = time.perf_counter()
+                model.learn(args.steps)
+                samples[name].append(args.steps / (time.perf_counter() - start))
+        trpo = statistics.median(samples["TRPO"]) if "TRPO" in samples else float("nan")
+        for name in args.algos:
+            median = statistics.median(samples[name])
+            rows.append(dict(env=args.env, n_envs=n_envs, algo=name, steps_per_s=round(median, 1),
+                             ratio_to_trpo=round(median / trpo, 3), runs=";".join(f"{s:.0f}" for s in samples[name])))
+
+    print(f"{'env':<20} {'n_envs':>6} {'algo':<6} {'steps/s':>9} {'x TRPO':>7}  runs")
+    for row in rows:
+        print(f"{row['env']:<20} {row['n_envs']:>6} {row['algo']:<6} {row['steps_per_s']:>9.1f} {row['ratio_to_trpo']:>7.3f}  {row['runs']}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(f"wrote {out}  (command: python {' '.join(sys.argv)})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,204 @@
+import warnings
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+
+from sb3_grcpo.common.callbacks import Phase1Result, ReferenceCostCallback
+from sb3_grcpo.common.constraints import RISK_LINEARIZATIONS, CostConstraint, GaussianRiskMap, GeneralizedRiskConstraint
+from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
+from sb3_grcpo.common.risk import GeneralizedRiskNetwork, validate_threshold_bounds
+from sb3_grcpo.pcpo.pcpo import PCPO
+
+SelfGRPCPO = TypeVar("SelfGRPCPO", bound="GRPCPO")
+
+
+class GRPCPO(PCPO):
+    """
+    Generalized-Risk Constrained Policy Optimization (GRPCPO): PCPO whose constraint is a risk
+    percentile relative to the transferred source policy's cost distribution in the target body.
+
+    Phase 1 (before the first update; :class:`~sb3_grcpo.common.callbacks.ReferenceCostCallback`,
+    installed by :meth:`learn`): roll the reference policy pi_ref (the unchanged source) in the target
+    env for ``n_reference_episodes``, compute mu_ref and sigma_ref (eq. 8), fit h_psi on the rank
+    labels (eq. 12-13), freeze it, warm-start the cost critic on those rollouts.
+
+    Phase 2 (every update): PCPO onto ``h_psi(C~(pi), mu_ref, sigma_ref, m) <= delta_t`` (eq. 14),
+    delta_t adapted by eq. 15; see :class:`~sb3_grcpo.common.constraints.GeneralizedRiskConstraint`
+    for the two linearisations.
+
+    Ablations (paper section V.D): ``use_risk_network=False`` (the constraint on C~ directly, thresholds
+    Phi^-1(delta) in normalised-cost units), ``adaptive_threshold=False`` (delta fixed at delta_target),
+    and ``source=None`` with ``reference_source=path`` (random initialisation, reference statistics
+    still from the source policy).
+
+    :param policy: "MlpPolicy" (with a source, the checkpoint's ``policy_kwargs`` are reproduced)
+    :param env: the target environment; it must report ``info["cost"]``
+    :param source: PPO checkpoint to fine-tune: a zip, or a run folder holding the zip and
+        ``vecnormalize.pkl`` (the RL Zoo layout works). None: random initialisation
+    :param vec_normalize_path: VecNormalize statistics of the source (found next to the zip when None)
+    :param reference_source: checkpoint whose policy is pi_ref in Phase 1 (default: ``source``; without
+        either, pi_ref is this model's initial policy)
+    :param delta_target: delta_target, the risk percentile aimed at (eq. 15)
+    :param alpha: alpha, the threshold's learning rate (eq. 15)
+    :param delta_min: lower clip of delta_t
+    :param delta_max: upper clip of delta_t
+    :param n_reference_episodes: N, the number of Phase-1 episodes (>= 2)
+    :param risk_linearization: "quantile" (default) or "chain"
+    :param use_risk_network: False: the "w/o generalized risk network" ablation
+    :param adaptive_threshold: False: the "w/o adaptive threshold" ablation
+    :param warm_start_cost_critic: fit V_C on the Phase-1 rollouts before the first update
+    :param leg_scale: the morphology descriptor m (default: the env's ``leg_scale`` attribute)
+    :param risk_fit_max_error: stop fitting h_psi once its max error against the labels is below this
+    :param kwargs: everything else goes to :class:`~sb3_grcpo.pcpo.pcpo.PCPO` (``cost_limit`` is unused)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    risk_network: GeneralizedRiskNetwork
+
+    def __init__(
+        self,
+        policy: str | type[CostActorCriticPolicy],
+        env: GymEnv | str,
+        source: str | Path | None = None,
+        vec_normalize_path: str | Path | None = None,
+        reference_source: str | Path | None = None,
+        delta_target: float = 0.5,
+        alpha: float = 0.02,
+        delta_min: float = 0.1,
+        delta_max: float = 0.9,
+        n_reference_episodes: int = 30,
+        risk_linearization: str = "quantile",
+        use_risk_network: bool = True,
+        adaptive_threshold: bool = True,
+        warm_start_cost_critic: bool = True,
+        leg_scale: float | None = None,
+        risk_fit_max_error: float = 0.05,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        validate_threshold_bounds(delta_min, delta_target, delta_max, alpha)
+        if risk_linearization not in RISK_LINEARIZATIONS:
+            raise ValueError(f"Unknown risk_linearization {risk_linearization!r}: use 'quantile' (default) or 'chain'.")
+        if n_reference_episodes < 2:
+            raise ValueError(f"n_reference_episodes must be >= 2 (a std needs two episodes), got {n_reference_episodes}.")
+        self.reference_source = None if reference_source is None else str(reference_source)
+        self.delta_target = delta_target
+        self.alpha = alpha
+        self.delta_min = delta_min
+        self.delta_max = delta_max
+        self.n_reference_episodes = n_reference_episodes
+        self.risk_linearization = risk_linearization
+        self.use_risk_network = use_risk_network
+        self.adaptive_threshold = adaptive_threshold
+        self.warm_start_cost_critic = warm_start_cost_critic
+        self.leg_scale = leg_scale
+        self.risk_fit_max_error = risk_fit_max_error
+        # Phase-1 outcome (saved with the model).
+        self.phase1_done = False
+        self.mu_ref = float("nan")
+        self.sigma_ref = float("nan")
+        self.reference_costs: np.ndarray | None = None
+        self.reference_lengths: np.ndarray | None = None
+        self._reference_policy: BasePolicy | None = None
+
+        super().__init__(policy, env, source=source, vec_normalize_path=vec_normalize_path, _init_setup_model=_init_setup_model, **kwargs)
+
+    # ------------------------------------------------------------------ source
+    def _checkpoint_to_load(self) -> str | None:
+        # The reference policy's checkpoint sets the env's VecNormalize statistics (it is what pi_ref saw).
+        return self.reference_source if self.reference_source is not None else self.source
+
+    def _adopt_source(self, source_model: PPO) -> None:
+        if self.source is not None:
+            super()._adopt_source(source_model)
+        else:
+            # The "w/o reference normalisation" ablation: random init, pi_ref still the source.
+            self._reference_policy = source_model.policy.to(self.device)
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        self.risk_network = GeneralizedRiskNetwork().to(self.device)
+        super()._setup_model()
+
+    def _build_constraint(self) -> CostConstraint:
+        risk_map: Any = self.risk_network if self.use_risk_network else GaussianRiskMap(self.mu_ref, self.sigma_ref)
+        return GeneralizedRiskConstraint(
+            risk_map,
+            delta_target=self.delta_target,
+            alpha=self.alpha,
+            delta_min=self.delta_min,
+            delta_max=self.delta_max,
+            linearization=self.risk_linearization,
+            adaptive=self.adaptive_threshold,
+        )
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, torch_variables = super()._get_torch_save_params()
+        return [*state_dicts, "risk_network"], torch_variables
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_reference_policy"]
+
+    # ------------------------------------------------------------------ phase 1
+    def install_reference(self, result: Phase1Result) -> None:
+        """
+        Take Phase 1's outcome (called by :class:`ReferenceCostCallback`): the fitted, frozen h_psi,
+        mu_ref, sigma_ref, the reference samples; warm-start the cost critic on the reference rollouts.
+
+        :param result: what Phase 1 measured and fitted
+        """
+        self.risk_network.load_state_dict(result.network.state_dict())
+        self.risk_network.requires_grad_(False)
+        self.mu_ref = float(result.fit.mu_ref)
+        self.sigma_ref = float(result.fit.sigma_ref)
+        self.reference_costs = np.asarray(result.rollouts.episode_costs, dtype=np.float64)
+        self.reference_lengths = np.asarray(result.rollouts.episode_lengths, dtype=np.int64)
+        self.phase1_done = True
+        self.constraint = self._build_constraint()
+        self._constraint_state = self.constraint.state()
+        if self.warm_start_cost_critic:
+            loss = self.fit_cost_critic(result.rollouts.observations, result.rollouts.discounted_cost_returns(self.gamma))
+            self.logger.record("phase1/cost_critic_loss", loss)
+
+    def _phase1_callback(self) -> ReferenceCostCallback:
+        return ReferenceCostCallback(
+            n_reference_episodes=self.n_reference_episodes,
+            reference_policy=self._reference_policy,
+            leg_scale=self.leg_scale,
+            fit_kwargs={"max_error": self.risk_fit_max_error},
+            verbose=self.verbose,
+        )
+
+    def learn(
+        self: SelfGRPCPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "GRPCPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfGRPCPO:
+        """As SB3's ``learn``; Phase 1 runs first, once in the model's life (not again after a load)."""
+        if not self.phase1_done:
+            phase1 = self._phase1_callback()
+            if callback is None:
+                callback = phase1
+            else:
+                callback = [phase1, *callback] if isinstance(callback, list) else [phase1, callback]
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def train(self) -> None:
+        if not self.phase1_done:
+            raise RuntimeError("GRPCPO.train() before Phase 1: call learn(), which runs Phase 1 first.")
+        super().train()

@@ -1,0 +1,168 @@
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from toy_envs import ConstrainedBanditEnv
+
+import sb3_grcpo  # noqa: F401
+from sb3_grcpo import GRPCPO
+from sb3_grcpo.common.callbacks import ReferenceCostCallback
+
+TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)
+
+
+@pytest.fixture(scope="module")
+def hopper_source(tmp_path_factory):
+    """A PPO trained a few thousand steps on HopperTilt-v4 with VecNormalize, saved zoo-style."""
+    folder = tmp_path_factory.mktemp("source")
+    env = VecNormalize(make_vec_env("HopperTilt-v4", n_envs=1, seed=0))
+    ppo = PPO("MlpPolicy", env, n_steps=512, batch_size=128, n_epochs=2, seed=0,
+              policy_kwargs=dict(net_arch=dict(pi=[32, 32], vf=[32, 32]), log_std_init=-1.0, ortho_init=False, activation_fn=th.nn.ReLU))
+    ppo.learn(2048)
+    ppo.save(folder / "HopperTilt-v4.zip")
+    env.save(str(folder / "vecnormalize.pkl"))
+    return folder
+
+
+def test_load_source_copies_actor_critic_and_vecnormalize(hopper_source):
+    source = PPO.load(hopper_source / "HopperTilt-v4.zip")
+    model = GRPCPO.load_source(hopper_source, env="HopperShortLeg-v4", **TINY)
+    assert model.policy_kwargs["net_arch"] == dict(pi=[32, 32], vf=[32, 32])
+    assert model.policy.activation_fn is th.nn.ReLU
+    obs = th.randn(16, 11)
+    with th.no_grad():
+        ours, theirs = model.policy.get_distribution(obs).distribution, source.policy.get_distribution(obs).distribution
+        th.testing.assert_close(ours.mean, theirs.mean, rtol=0, atol=0)
+        th.testing.assert_close(ours.stddev, theirs.stddev, rtol=0, atol=0)
+        th.testing.assert_close(model.policy.predict_values(obs), source.policy.predict_values(obs), rtol=0, atol=0)
+    vec_normalize = model.get_vec_normalize_env()
+    saved = VecNormalize.load(str(hopper_source / "vecnormalize.pkl"), DummyVecEnv([lambda: gym.make("HopperTilt-v4")]))
+    assert vec_normalize is not None
+    np.testing.assert_array_equal(vec_normalize.obs_rms.mean, saved.obs_rms.mean)
+    np.testing.assert_array_equal(vec_normalize.obs_rms.var, saved.obs_rms.var)
+    assert model.get_env().get_attr("leg_scale")[0] == pytest.approx(0.8)
+
+
+def test_zoo_normalised_env_gets_the_source_statistics(hopper_source):
+    env = VecNormalize(make_vec_env("HopperLongLeg-v4", n_envs=1))
+    model = GRPCPO("MlpPolicy", env, source=hopper_source, **TINY)
+    saved = VecNormalize.load(str(hopper_source / "vecnormalize.pkl"), DummyVecEnv([lambda: gym.make("HopperTilt-v4")]))
+    assert model.get_vec_normalize_env() is env
+    np.testing.assert_array_equal(env.obs_rms.mean, saved.obs_rms.mean)
+
+
+def test_space_mismatch_is_refused(hopper_source):
+    with pytest.raises(ValueError, match="observation space"):
+        GRPCPO.load_source(hopper_source, env="Walker2dShortLeg-v4", **TINY)
+
+
+def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, monkeypatch):
+    calls = []
+    original = ReferenceCostCallback._on_training_start
+
+    def counting(self):
+        calls.append(1)
+        return original(self)
+
+    monkeypatch.setattr(ReferenceCostCallback, "_on_training_start", counting)
+    model = GRPCPO.load_source(hopper_source, env="HopperShortLeg-v4", seed=0, **TINY)
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(384)
+    assert model.phase1_done and len(calls) == 1
+    assert model.num_timesteps == 384  # Phase 1 steps do not count
+    assert model.reference_costs is not None and len(model.reference_costs) == 3
+    header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ["train/risk_percentile", "train/risk_threshold", "train/risk_cost_limit", "phase1/mu_ref",
+                "phase1/sigma_ref", "phase1/median", "phase1/fit_max_error", "rollout/ep_cost_mean"]:
+        assert key in header, key
+
+    model.save(tmp_path / "grpcpo")
+    loaded = GRPCPO.load(tmp_path / "grpcpo", env=model.get_env())
+    obs = th.randn(8, 11).numpy()
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    assert loaded.phase1_done
+    assert loaded.constraint.delta_t == pytest.approx(model.constraint.delta_t)
+    assert loaded.mu_ref == model.mu_ref and loaded.sigma_ref == model.sigma_ref
+    np.testing.assert_array_equal(loaded.reference_costs, model.reference_costs)
+    for costs in (10.0, 40.0, 90.0):
+        assert loaded.risk_network.risk_percentile(costs) == pytest.approx(model.risk_network.risk_percentile(costs))
+    loaded.learn(128, reset_num_timesteps=False)
+    assert len(calls) == 1  # resume skips Phase 1
+    assert loaded.num_timesteps == 384 + 128
+
+
+def bandit_source(tmp_path):
+    """An untrained PPO on the bandit: mean action ~0, so episode costs ~ Binomial(20, 0.5)."""
+    ppo = PPO("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1), seed=3, policy_kwargs=dict(net_arch=[16]))
+    ppo.save(tmp_path / "bandit_source.zip")
+    return tmp_path / "bandit_source.zip"
+
+
+def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
+    path = bandit_source(tmp_path)
+    kwargs = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
+    model = GRPCPO.load_source(path, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), delta_target=0.2,
+                               delta_min=0.1, n_reference_episodes=30, **kwargs)
+    model.learn(6000)
+    ppo = PPO.load(path, env=make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), n_steps=100, batch_size=100, gamma=0.95)
+    ppo.learn(6000)
+    from test_pcpo import stochastic_episode_costs
+
+    grpcpo_cost, grpcpo_reward = stochastic_episode_costs(model, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
+    ppo_cost, _ = stochastic_episode_costs(ppo, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
+    grpcpo_percentile = model.risk_network.risk_percentile(grpcpo_cost)
+    ppo_percentile = model.risk_network.risk_percentile(ppo_cost)
+    assert 8.0 < model.mu_ref < 12.0  # the reference costs Binomial(20, 1/2)
+    assert ppo_percentile > 0.95  # unconstrained fine-tuning leaves the reference distribution
+    # The source sits at the 50th percentile by construction; delta_target = 0.2 (delta_t adapts in [0.1, 0.9]).
+    assert grpcpo_percentile <= 0.45
+    assert grpcpo_cost < model.mu_ref
+    assert grpcpo_reward > -20.0
+
+
+def test_bad_sources_are_refused(tmp_path, hopper_source):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        GRPCPO.load_source(tmp_path / "missing.zip", env="HopperShortLeg-v4")
+    (tmp_path / "garbage.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="not an SB3 checkpoint"):
+        GRPCPO.load_source(tmp_path / "garbage.zip", env="HopperShortLeg-v4")
+    with zipfile.ZipFile(tmp_path / "other.zip", "w") as archive:
+        archive.writestr("readme.txt", "hello")
+    with pytest.raises(ValueError, match="not an SB3 checkpoint"):
+        GRPCPO.load_source(tmp_path / "other.zip", env="HopperShortLeg-v4")
+    SAC("MlpPolicy", "Pendulum-v1", learning_starts=0).save(tmp_path / "sac.zip")
+    with pytest.raises(ValueError, match="not PPO's ActorCriticPolicy"):
+        GRPCPO.load_source(tmp_path / "sac.zip", env="Pendulum-v1")
+    (tmp_path / "empty_run").mkdir()
+    with pytest.raises(FileNotFoundError, match="no single model zip"):
+        GRPCPO.load_source(tmp_path / "empty_run", env="HopperShortLeg-v4")
+
+
+def test_env_without_cost_is_refused_before_training(tmp_path):
+    path = bandit_source(tmp_path)
+    model = GRPCPO.load_source(path, make_vec_env(ConstrainedBanditEnv, n_envs=1, env_kwargs=dict(report_cost=False)), **TINY)
+    with pytest.raises(ValueError, match="TiltCost"):
+        model.learn(128)
+    assert model._n_updates == 0 and not model.phase1_done
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(delta_min=0.6, delta_target=0.5), "delta_min"),
+        (dict(delta_max=0.4), "delta"),
+        (dict(delta_max=1.2), "delta"),
+        (dict(alpha=-0.1), "alpha"),
+        (dict(n_reference_episodes=1), "n_reference_episodes"),
+        (dict(risk_linearization="taylor"), "risk_linearization"),
+    ],
+)
+def test_bad_hyperparameters_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        GRPCPO("MlpPolicy", DummyVecEnv([ConstrainedBanditEnv]), **kwargs)
