@@ -61,12 +61,21 @@ def main(argv: list[str] | None = None) -> int:
         trpo = statistics.median(samples["TRPO"]) if "TRPO" in samples else float("nan")
         for name in args.algos:
             median = statistics.median(samples[name])
-            rows.append(dict(env=args.env, n_envs=n_envs, algo=name, steps_per_s=round(median, 1),
-                             ratio_to_trpo=round(median / trpo, 3), runs=";".join(f"{s:.0f}" for s in samples[name])))
+            rows.append(
+                dict(
+                    env=args.env,
+                    n_envs=n_envs,
+                    algo=name,
+                    steps_per_s=round(median, 1),
+                    ratio_to_trpo=round(median / trpo, 3),
+                    runs=";".join(f"{s:.0f}" for s in samples[name]),
+                )
+            )
 
     print(f"{'env':<20} {'n_envs':>6} {'algo':<6} {'steps/s':>9} {'x TRPO':>7}  runs")
     for row in rows:
-        print(f"{row['env']:<20} {row['n_envs']:>6} {row['algo']:<6} {row['steps_per_s']:>9.1f} {row['ratio_to_trpo']:>7.3f}  {row['runs']}")
+        line = f"{row['env']:<20} {row['n_envs']:>6} {row['algo']:<6} {row['steps_per_s']:>9.1f} {row['ratio_to_trpo']:>7.3f}"
+        print(f"{line}  {row['runs']}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as handle:

@@ -62,8 +62,9 @@ def test_threshold_follows_eq15_and_is_saved(fitted_network):
         constraint.update(cost)
         expected = float(np.clip(expected - 0.2 * (p_hat - 0.5), 0.1, 0.9))
         assert constraint.delta_t == pytest.approx(expected)
-        assert constraint.delta_t == pytest.approx(adaptive_threshold_update(
-            constraint.state()["delta_t"], 0.5, 0.5, 0.2, 0.1, 0.9))  # a percentile on target leaves it
+        assert constraint.delta_t == pytest.approx(
+            adaptive_threshold_update(constraint.state()["delta_t"], 0.5, 0.5, 0.2, 0.1, 0.9)
+        )  # a percentile on target leaves it
     assert constraint.delta_t == pytest.approx(0.9)  # loosened up to the clip while met
     assert constraint.log_values()["train/risk_threshold_at_bound"] == 1.0
     restored = GeneralizedRiskConstraint(network, delta_target=0.5, alpha=0.2)

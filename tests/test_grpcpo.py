@@ -22,8 +22,17 @@ def hopper_source(tmp_path_factory):
     """A PPO trained a few thousand steps on HopperTilt-v4 with VecNormalize, saved zoo-style."""
     folder = tmp_path_factory.mktemp("source")
     env = VecNormalize(make_vec_env("HopperTilt-v4", n_envs=1, seed=0))
-    ppo = PPO("MlpPolicy", env, n_steps=512, batch_size=128, n_epochs=2, seed=0,
-              policy_kwargs=dict(net_arch=dict(pi=[32, 32], vf=[32, 32]), log_std_init=-1.0, ortho_init=False, activation_fn=th.nn.ReLU))
+    ppo = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=512,
+        batch_size=128,
+        n_epochs=2,
+        seed=0,
+        policy_kwargs=dict(
+            net_arch=dict(pi=[32, 32], vf=[32, 32]), log_std_init=-1.0, ortho_init=False, activation_fn=th.nn.ReLU
+        ),
+    )
     ppo.learn(2048)
     ppo.save(folder / "HopperTilt-v4.zip")
     env.save(str(folder / "vecnormalize.pkl"))
@@ -78,8 +87,16 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     assert model.num_timesteps == 384  # Phase 1 steps do not count
     assert model.reference_costs is not None and len(model.reference_costs) == 3
     header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
-    for key in ["train/risk_percentile", "train/risk_threshold", "train/risk_cost_limit", "phase1/mu_ref",
-                "phase1/sigma_ref", "phase1/median", "phase1/fit_max_error", "rollout/ep_cost_mean"]:
+    for key in [
+        "train/risk_percentile",
+        "train/risk_threshold",
+        "train/risk_cost_limit",
+        "phase1/mu_ref",
+        "phase1/sigma_ref",
+        "phase1/median",
+        "phase1/fit_max_error",
+        "rollout/ep_cost_mean",
+    ]:
         assert key in header, key
 
     model.save(tmp_path / "grpcpo")
@@ -107,8 +124,14 @@ def bandit_source(tmp_path):
 def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
     path = bandit_source(tmp_path)
     kwargs = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
-    model = GRPCPO.load_source(path, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), delta_target=0.2,
-                               delta_min=0.1, n_reference_episodes=30, **kwargs)
+    model = GRPCPO.load_source(
+        path,
+        make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0),
+        delta_target=0.2,
+        delta_min=0.1,
+        n_reference_episodes=30,
+        **kwargs,
+    )
     model.learn(6000)
     ppo = PPO.load(path, env=make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), n_steps=100, batch_size=100, gamma=0.95)
     ppo.learn(6000)

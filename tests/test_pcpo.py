@@ -55,7 +55,9 @@ def make_env(n_envs=4, seed=0, **kwargs):
     return make_vec_env(ConstrainedBanditEnv, n_envs=n_envs, seed=seed, env_kwargs=kwargs)
 
 
-TOY_KWARGS = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5))
+TOY_KWARGS = dict(
+    n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5)
+)
 
 
 def test_cost_gae_matches_reference_with_episode_boundaries():
@@ -74,7 +76,9 @@ def test_cost_gae_matches_reference_with_episode_boundaries():
 
 def test_rollout_cost_buffer_and_timeout_bootstrap():
     env = make_env(n_envs=2, horizon=7)
-    model = PCPO("MlpPolicy", env, n_steps=16, batch_size=16, gamma=0.9, gae_lambda=0.8, policy_kwargs=dict(net_arch=[8]), seed=1)
+    model = PCPO(
+        "MlpPolicy", env, n_steps=16, batch_size=16, gamma=0.9, gae_lambda=0.8, policy_kwargs=dict(net_arch=[8]), seed=1
+    )
     model.learn(32)  # two rollouts, so the second starts mid-episode
     buffer = model.rollout_buffer
     assert isinstance(buffer, CostRolloutBuffer)
@@ -94,8 +98,18 @@ def test_rollout_cost_buffer_and_timeout_bootstrap():
     with th.no_grad():
         last_cost_values = model.policy.predict_cost_values(th.as_tensor(model._last_obs)).numpy().flatten()
         stored_obs = th.as_tensor(buffer.observations.reshape(-1, 1))
-        np.testing.assert_allclose(model.policy.predict_cost_values(stored_obs).numpy().reshape(16, 2), buffer.cost_values, atol=1e-6)
-    expected = reference_gae(costs, buffer.cost_values, buffer.episode_starts, last_cost_values, model._last_episode_starts.astype(np.float32), 0.9, 0.8)
+        np.testing.assert_allclose(
+            model.policy.predict_cost_values(stored_obs).numpy().reshape(16, 2), buffer.cost_values, atol=1e-6
+        )
+    expected = reference_gae(
+        costs,
+        buffer.cost_values,
+        buffer.episode_starts,
+        last_cost_values,
+        model._last_episode_starts.astype(np.float32),
+        0.9,
+        0.8,
+    )
     np.testing.assert_allclose(buffer.cost_advantages, expected, rtol=1e-4, atol=1e-5)
 
 
@@ -127,7 +141,9 @@ def test_save_load_identical_actions_and_resume(tmp_path):
     obs = np.linspace(0, 1, 9, dtype=np.float32).reshape(-1, 1)
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     with th.no_grad():
-        th.testing.assert_close(model.policy.predict_cost_values(th.as_tensor(obs)), loaded.policy.predict_cost_values(th.as_tensor(obs)))
+        th.testing.assert_close(
+            model.policy.predict_cost_values(th.as_tensor(obs)), loaded.policy.predict_cost_values(th.as_tensor(obs))
+        )
     saved_state = model.policy.optimizer.state_dict()["state"]
     loaded_state = loaded.policy.optimizer.state_dict()["state"]
     assert saved_state.keys() == loaded_state.keys() and len(saved_state) > 0
@@ -149,8 +165,16 @@ def test_vecnormalize_progress_bar_tensorboard_and_logged_keys(tmp_path):
     model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     model.learn(240, reset_num_timesteps=False)  # train/ keys reach the csv from the second dump on
     header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
-    for key in ["rollout/ep_cost_mean", "rollout/violation_rate", "train/cost_value_loss", "train/kl",
-                "train/projection_active", "train/b", "train/projection_kl_raw", "train/step_fraction"]:
+    for key in [
+        "rollout/ep_cost_mean",
+        "rollout/violation_rate",
+        "train/cost_value_loss",
+        "train/kl",
+        "train/projection_active",
+        "train/b",
+        "train/projection_kl_raw",
+        "train/step_fraction",
+    ]:
         assert key in header, key
 
 

@@ -16,7 +16,6 @@ from typing import Any, Protocol
 from sb3_grcpo.common.risk import adaptive_threshold_update, validate_threshold_bounds
 
 
-
 @dataclass(frozen=True)
 class Linearization:
     """
@@ -203,7 +202,9 @@ class GeneralizedRiskConstraint(CostConstraint):
             "train/risk_cost_limit": risk_cost_limit,
         }
         if self.linearization == "quantile":
-            return Linearization(b=per_step_violation(episode_cost, risk_cost_limit, episode_length), cost_limit=risk_cost_limit)
+            return Linearization(
+                b=per_step_violation(episode_cost, risk_cost_limit, episode_length), cost_limit=risk_cost_limit
+            )
         slope = self.risk_map.risk_gradient(episode_cost)  # dp_hat / dJ_c
         b = risk_percentile - self.delta_t
         sigma = getattr(self.risk_map, "sigma_ref", 1.0)
@@ -213,7 +214,9 @@ class GeneralizedRiskConstraint(CostConstraint):
         if flat and b > 0:
             self.n_recoveries += 1
         self._last["train/risk_recoveries"] = float(self.n_recoveries)
-        return Linearization(b=b, gradient_scale=slope * max(episode_length, 1.0), cost_limit=risk_cost_limit, recovery=flat and b > 0)
+        return Linearization(
+            b=b, gradient_scale=slope * max(episode_length, 1.0), cost_limit=risk_cost_limit, recovery=flat and b > 0
+        )
 
     def update(self, episode_cost: float) -> None:
         if not self.adaptive:

@@ -2,12 +2,13 @@
 
 import math
 from functools import partial
+
 import numpy as np
 import torch as th
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 from torch import nn
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)

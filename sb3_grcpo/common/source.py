@@ -1,13 +1,12 @@
 """Finding, checking and loading a PPO source checkpoint (a zip, or a run folder with its VecNormalize)."""
 
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gymnasium import spaces
-import warnings
-
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.monitor import Monitor
@@ -91,7 +90,9 @@ def read_source_data(checkpoint: SourceCheckpoint) -> dict[str, Any]:
         raise ValueError(f"{path} is not an SB3 checkpoint (not a zip file): pass the .zip that `PPO.save` wrote.")
     with zipfile.ZipFile(path) as archive:
         if "data" not in archive.namelist():
-            raise ValueError(f"{path} is a zip but not an SB3 checkpoint (no 'data' entry): pass the .zip that `PPO.save` wrote.")
+            raise ValueError(
+                f"{path} is a zip but not an SB3 checkpoint (no 'data' entry): pass the .zip that `PPO.save` wrote."
+            )
     data, _, _ = load_from_zip_file(path, device="cpu", print_system_info=False)
     policy_class = data.get("policy_class")
     if not (isinstance(policy_class, type) and issubclass(policy_class, ActorCriticPolicy)):

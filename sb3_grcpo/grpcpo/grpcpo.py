@@ -1,4 +1,3 @@
-import warnings
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -105,7 +104,9 @@ class GRPCPO(PCPO):
         self.reference_lengths: np.ndarray | None = None
         self._reference_policy: BasePolicy | None = None
 
-        super().__init__(policy, env, source=source, vec_normalize_path=vec_normalize_path, _init_setup_model=_init_setup_model, **kwargs)
+        super().__init__(
+            policy, env, source=source, vec_normalize_path=vec_normalize_path, _init_setup_model=_init_setup_model, **kwargs
+        )
 
     # ------------------------------------------------------------------ source
     def _checkpoint_to_load(self) -> str | None:

@@ -21,11 +21,17 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_grcpo.common.source import copy_source_weights, load_source_model, resolve_source, source_policy_kwargs, wrap_target_env
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint, Linearization
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.common.projection import PROJECTIONS, pcpo_projection, projection_is_active, quadratic_kl
+from sb3_grcpo.common.source import (
+    copy_source_weights,
+    load_source_model,
+    resolve_source,
+    source_policy_kwargs,
+    wrap_target_env,
+)
 
 SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
 
@@ -345,7 +351,11 @@ class PCPO(OnPolicyAlgorithm):
 
             # Time-outs: bootstrap reward and cost with the critics (see SB3 GitHub issue #633).
             for idx, done in enumerate(dones):
-                if done and infos[idx].get("terminal_observation") is not None and infos[idx].get("TimeLimit.truncated", False):
+                if (
+                    done
+                    and infos[idx].get("terminal_observation") is not None
+                    and infos[idx].get("TimeLimit.truncated", False)
+                ):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
                     with th.no_grad():
                         terminal_value, terminal_cost_value = self.policy.predict_values_and_cost_values(terminal_obs)  # type: ignore[arg-type]
@@ -436,7 +446,12 @@ class PCPO(OnPolicyAlgorithm):
         return flat_grad((grad_kl * vector).sum(), params, retain_graph=retain_graph) + self.cg_damping * vector
 
     def _surrogates(
-        self, data: CostRolloutBufferSamples, actions: th.Tensor, advantages: th.Tensor, cost_advantages: th.Tensor, old_distribution: Any
+        self,
+        data: CostRolloutBufferSamples,
+        actions: th.Tensor,
+        advantages: th.Tensor,
+        cost_advantages: th.Tensor,
+        old_distribution: Any,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """:return: reward surrogate, cost surrogate (per-step means) and the mean KL to the old policy."""
         distribution = self.policy.get_distribution(data.observations)
@@ -467,7 +482,9 @@ class PCPO(OnPolicyAlgorithm):
 
         with th.no_grad():
             old_distribution = copy.copy(self.policy.get_distribution(data.observations))
-        reward_surrogate, cost_surrogate, kl_div = self._surrogates(data, actions, advantages, cost_advantages, old_distribution)
+        reward_surrogate, cost_surrogate, kl_div = self._surrogates(
+            data, actions, advantages, cost_advantages, old_distribution
+        )
 
         actor_params, grad_kl = self._actor_parameters(kl_div)
         g = flat_grad(reward_surrogate, actor_params, retain_graph=True)
@@ -481,7 +498,11 @@ class PCPO(OnPolicyAlgorithm):
 
         x = conjugate_gradient_solver(hvp, g, max_iter=self.cg_max_steps)
         active = linearization.recovery or projection_is_active(x, g, a_eff, b, self.target_kl)
-        p = conjugate_gradient_solver(hvp, a_eff, max_iter=self.cg_max_steps) if active and (self.projection == "kl" or linearization.recovery) else None
+        p = (
+            conjugate_gradient_solver(hvp, a_eff, max_iter=self.cg_max_steps)
+            if active and (self.projection == "kl" or linearization.recovery)
+            else None
+        )
         if linearization.recovery:
             # A violated constraint with a flat map: a pure natural-gradient step down the cost.
             assert p is not None
@@ -496,8 +517,17 @@ class PCPO(OnPolicyAlgorithm):
             step = step * math.sqrt(kl_bound / projection_kl_raw)
 
         accepted_fraction, kl_taken = self._backtrack(
-            data, actions, advantages, cost_advantages, old_distribution, actor_params, step, kl_bound,
-            reward_surrogate.item(), b, linearization,
+            data,
+            actions,
+            advantages,
+            cost_advantages,
+            old_distribution,
+            actor_params,
+            step,
+            kl_bound,
+            reward_surrogate.item(),
+            b,
+            linearization,
         )
 
         value_loss, cost_value_loss = self._train_critics(actor_params)
@@ -509,7 +539,9 @@ class PCPO(OnPolicyAlgorithm):
         self.logger.record("train/value_loss", value_loss)
         self.logger.record("train/cost_value_loss", cost_value_loss)
         self.logger.record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
-        self.logger.record("train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten()))
+        self.logger.record(
+            "train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())
+        )
         self.logger.record("train/policy_objective", reward_surrogate.item())
         self.logger.record("train/episode_cost", episode_cost)
         self.logger.record("train/episode_length", episode_length)
@@ -555,7 +587,9 @@ class PCPO(OnPolicyAlgorithm):
         with th.no_grad():
             for _ in range(self.line_search_max_iter):
                 self._set_flat(actor_params, originals, fraction * step)
-                reward_surrogate, cost_surrogate, kl_div = self._surrogates(data, actions, advantages, cost_advantages, old_distribution)
+                reward_surrogate, cost_surrogate, kl_div = self._surrogates(
+                    data, actions, advantages, cost_advantages, old_distribution
+                )
                 constraint_after = b + linearization.gradient_scale * cost_surrogate.item()
                 kl_ok = kl_div.item() <= kl_bound
                 constraint_ok = constraint_after <= max(b, 0.0) + 1e-8

@@ -1,0 +1,29 @@
+"""Morphology-variant MuJoCo envs with a tilt cost.
+
+``import sb3_grcpo`` registers the ids ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``
+(:mod:`sb3_grcpo.envs.registration`); the leg scaling is in :mod:`sb3_grcpo.envs.morphology`,
+the cost in :mod:`sb3_grcpo.envs.tilt`. The two are imported on first use, so registering the
+ids stays cheap (no MuJoCo, no XML).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from sb3_grcpo.envs.registration import ROBOTS, VARIANT_SCALES, VERSIONS, env_id, register_envs
+
+if TYPE_CHECKING:
+    from sb3_grcpo.envs.morphology import make_morphology_env
+    from sb3_grcpo.envs.tilt import TiltCost
+
+_LAZY = {"make_morphology_env": "sb3_grcpo.envs.morphology", "TiltCost": "sb3_grcpo.envs.tilt"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["ROBOTS", "VARIANT_SCALES", "VERSIONS", "TiltCost", "env_id", "make_morphology_env", "register_envs"]

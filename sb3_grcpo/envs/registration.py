@@ -1,0 +1,107 @@
+"""Gymnasium ids of the morphology variants: ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``.
+
+Importing this module is cheap: it holds the names and registers string entry points, so
+neither MuJoCo nor any XML is touched until an env is built. The 24 ids are
+
+================  ==========  =============================================================
+variant           leg scale   body
+================  ==========  =============================================================
+``ShortLeg``      0.8         every leg segment below the hip 20% shorter
+``LongLeg``       1.2         every leg segment below the hip 20% longer
+``Tilt``          1.0         the stock body (source policies are trained on these ids)
+================  ==========  =============================================================
+
+for each robot in :data:`ROBOTS` and version in :data:`VERSIONS`. Every id applies
+:class:`~sb3_grcpo.envs.tilt.TiltCost` (``info["cost"]``) and the stock ``TimeLimit`` of
+1000 steps; the Hopper ids use ``healthy_angle_range=(-1.0, 1.0)`` (see
+:mod:`sb3_grcpo.envs.morphology`). ``gym.make(id, cos_min=...)`` overrides the tilt
+threshold, any other keyword goes to the MuJoCo env.
+
+With ``SubprocVecEnv`` under the ``spawn``/``forkserver`` start methods the worker processes
+import only what the pickled env factory needs: write the id as ``"sb3_grcpo:HopperShortLeg-v4"``
+(Gymnasium imports the module before the lookup) or ``import sb3_grcpo`` in the main script.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+#: The robots with a leg-scaled variant, as spelled in the ids.
+ROBOTS: tuple[str, ...] = ("Ant", "HalfCheetah", "Hopper", "Walker2d")
+#: Gymnasium MuJoCo versions supported (v4 is the paper's).
+VERSIONS: tuple[str, ...] = ("v4", "v5")
+#: Leg scale of each registered variant (the morphology descriptor m).
+VARIANT_SCALES: dict[str, float] = {"ShortLeg": 0.8, "LongLeg": 1.2, "Tilt": 1.0}
+
+#: Episode limit of every id (the stock MuJoCo envs' ``max_episode_steps``).
+MAX_EPISODE_STEPS = 1000
+#: Env kwargs every id of a robot sets by default (a ``gym.make`` kwarg overrides them).
+#: Hopper's stock +-0.2 rad angle bound ends an episode before the torso can tilt past the
+#: cost threshold (cos 0.90 = 25.8 degrees), which would make the tilt cost zero by construction.
+ROBOT_DEFAULT_KWARGS: dict[str, dict[str, object]] = {
+    "Ant": {},
+    "HalfCheetah": {},
+    "Hopper": {"healthy_angle_range": (-1.0, 1.0)},
+    "Walker2d": {},
+}
+
+VARIANT_ENTRY_POINT = "sb3_grcpo.envs.morphology:make_variant_env"
+
+
+def check_robot_version(robot: str, version: str) -> None:
+    """Raise a ValueError naming the allowed values when ``robot`` or ``version`` is unknown.
+
+    :param robot: robot name, one of :data:`ROBOTS`
+    :param version: Gymnasium version, one of :data:`VERSIONS`
+    """
+    if robot not in ROBOTS:
+        raise ValueError(f"Unknown robot {robot!r}: use one of {list(ROBOTS)} (spelled as in the Gymnasium ids).")
+    if version not in VERSIONS:
+        raise ValueError(f"Unknown version {version!r}: use one of {list(VERSIONS)}.")
+
+
+def env_id(robot: str, variant: str, version: str = "v4") -> str:
+    """Gymnasium id of a registered variant, e.g. ``env_id("Ant", "LongLeg") == "AntLongLeg-v4"``.
+
+    :param robot: one of :data:`ROBOTS`
+    :param variant: one of :data:`VARIANT_SCALES` (``ShortLeg``, ``LongLeg``, ``Tilt``)
+    :param version: one of :data:`VERSIONS`
+    :return: the id
+    """
+    check_robot_version(robot, version)
+    if variant not in VARIANT_SCALES:
+        raise ValueError(f"Unknown variant {variant!r}: use one of {list(VARIANT_SCALES)}.")
+    return f"{robot}{variant}-{version}"
+
+
+def variant_kwargs(robot: str, leg_scale: float, version: str) -> dict[str, object]:
+    """The entry point kwargs of a variant: what identifies the body plus the robot's defaults.
+
+    :param robot: one of :data:`ROBOTS`
+    :param leg_scale: leg scale factor
+    :param version: one of :data:`VERSIONS`
+    :return: kwargs for :func:`sb3_grcpo.envs.morphology.make_variant_env`
+    """
+    return {"robot": robot, "version": version, "leg_scale": float(leg_scale), **ROBOT_DEFAULT_KWARGS[robot]}
+
+
+def register_envs() -> list[str]:
+    """Register the 24 variant ids with Gymnasium (idempotent: ids already registered are kept).
+
+    :return: the ids of all variants
+    """
+    ids = []
+    for version in VERSIONS:
+        for robot in ROBOTS:
+            for variant, leg_scale in VARIANT_SCALES.items():
+                variant_id = env_id(robot, variant, version)
+                ids.append(variant_id)
+                if variant_id in gym.registry:
+                    continue
+                gym.register(
+                    id=variant_id,
+                    entry_point=VARIANT_ENTRY_POINT,
+                    max_episode_steps=MAX_EPISODE_STEPS,
+                    kwargs=variant_kwargs(robot, leg_scale, version),
+                )
+    return ids

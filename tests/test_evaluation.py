@@ -1,0 +1,172 @@
+"""evaluate_with_cost: exact numbers on a toy env whose costs and lengths are known."""
+
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import sb3_grcpo  # noqa: F401  (registers the ids)
+from sb3_grcpo.envs.__main__ import ConstantActionPolicy
+from sb3_grcpo.evaluation import evaluate_with_cost
+
+REWARD_PER_STEP = 2.0  # the toy's reward is the action, and the model always acts 2.0
+
+
+class ScheduledCostEnv(gym.Env):
+    """Episode k (counting resets) lasts ``lengths[k]`` steps; its first ``violations[k]`` steps cost 1.
+
+    The reward of a step is the action's first entry.
+    """
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+    action_space = gym.spaces.Box(-10.0, 10.0, (1,), np.float32)
+
+    def __init__(self, lengths, violations, report_cost=True, cost_value=1.0):
+        self.lengths, self.violations = list(lengths), list(violations)
+        self.report_cost, self.cost_value = report_cost, cost_value
+        self.episode, self.t = -1, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episode, self.t = self.episode + 1, 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        k = self.episode % len(self.lengths)
+        cost = self.cost_value if self.t < self.violations[k] else 0.0
+        self.t += 1
+        info = {"cost": cost} if self.report_cost else {}
+        return np.full(1, self.t, np.float32), float(action[0]), self.t >= self.lengths[k], False, info
+
+
+class ConstantModel:
+    """Anything with ``predict`` will do."""
+
+    def __init__(self, action=REWARD_PER_STEP):
+        self.action = action
+        self.deterministic_flags = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        self.deterministic_flags.append(deterministic)
+        return np.full((len(observation), 1), self.action, np.float32), state
+
+
+LENGTHS, VIOLATIONS = [3, 5, 4, 2], [0, 2, 4, 1]
+
+
+def _check_single_env_stats(stats):
+    assert stats["episode_lengths"] == LENGTHS
+    assert stats["episode_costs"] == [0.0, 2.0, 4.0, 1.0]
+    assert stats["episode_rewards"] == [6.0, 10.0, 8.0, 4.0]
+    assert stats["mean_reward"] == pytest.approx(7.0)
+    assert stats["std_reward"] == pytest.approx(np.std([6, 10, 8, 4]))
+    assert stats["mean_cost"] == pytest.approx(1.75)
+    assert stats["std_cost"] == pytest.approx(np.std([0, 2, 4, 1]))
+    assert stats["mean_length"] == pytest.approx(3.5)
+    assert stats["std_length"] == pytest.approx(np.std(LENGTHS))
+    assert stats["violation_rate"] == pytest.approx(0.75)  # 3 of 4 episodes have a violation
+    assert stats["step_violation_rate"] == pytest.approx(7 / 14)  # 7 violating steps of 14
+
+
+@pytest.mark.parametrize("monitor", [False, True])
+def test_exact_numbers_on_a_gym_env(monitor, recwarn):
+    env = ScheduledCostEnv(LENGTHS, VIOLATIONS)
+    model = ConstantModel()
+    stats = evaluate_with_cost(model, Monitor(env) if monitor else env, n_eval_episodes=4)
+    _check_single_env_stats(stats)
+    assert set(model.deterministic_flags) == {True}
+    assert not [w for w in recwarn if "Monitor" in str(w.message)]
+    evaluate_with_cost(model, env, n_eval_episodes=1, deterministic=False)
+    assert model.deterministic_flags[-1] is False
+
+
+def test_costs_stay_with_their_episode_across_vec_envs():
+    vec_env = DummyVecEnv(
+        [lambda: Monitor(ScheduledCostEnv([3, 5], [0, 2])), lambda: Monitor(ScheduledCostEnv([4, 2], [4, 1]))]
+    )
+    stats = evaluate_with_cost(ConstantModel(), vec_env, n_eval_episodes=4)
+    episodes = sorted(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"]))
+    # (reward, cost, length) of each episode: the episodes end interleaved across the two envs
+    assert episodes == [(4.0, 1.0, 2), (6.0, 0.0, 3), (8.0, 4.0, 4), (10.0, 2.0, 5)]
+    assert stats["step_violation_rate"] == pytest.approx(7 / 14)
+
+
+@pytest.mark.parametrize("monitor", [False, True])
+@pytest.mark.parametrize("training", [True, False])
+def test_vec_normalize_reports_raw_rewards_and_keeps_its_statistics(monitor, training):
+    def make():
+        env = ScheduledCostEnv(LENGTHS, VIOLATIONS)
+        return Monitor(env) if monitor else env
+
+    vec_env = VecNormalize(DummyVecEnv([make]), norm_obs=True, norm_reward=True, gamma=0.9)
+    vec_env.reset()
+    for _ in range(7):  # gather some statistics
+        vec_env.step(np.full((1, 1), 5.0, np.float32))
+    assert vec_env.normalize_reward(np.array([REWARD_PER_STEP]))[0] != pytest.approx(REWARD_PER_STEP)
+    vec_env.training = training
+    count, ret_var = vec_env.obs_rms.count, vec_env.ret_rms.var.copy()
+    vec_env.venv.envs[0].unwrapped.episode = -1  # evaluate_policy's reset starts the schedule again
+
+    stats = evaluate_with_cost(ConstantModel(), vec_env, n_eval_episodes=4)
+    _check_single_env_stats(stats)
+    assert vec_env.training is training
+    assert vec_env.obs_rms.count == count  # evaluated with training=False
+    np.testing.assert_array_equal(vec_env.ret_rms.var, ret_var)
+
+
+def test_matches_a_manual_rollout_of_a_registered_id():
+    vec_env = DummyVecEnv([lambda: gym.make("HopperTilt-v4")])
+    vec_env.seed(0)
+    stats = evaluate_with_cost(ConstantActionPolicy(np.zeros(3)), vec_env, n_eval_episodes=2)
+
+    env = gym.make("HopperTilt-v4")
+    expected = []
+    for seed in (0, None):
+        env.reset(seed=seed)
+        total_reward, length = 0.0, 0
+        while True:
+            _, reward, terminated, truncated, info = env.step(np.zeros(3))
+            total_reward, length = total_reward + reward, length + 1
+            if terminated or truncated:
+                expected.append((total_reward, info["episode_cost"], length))
+                break
+    measured = list(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"]))
+    np.testing.assert_allclose(measured, expected, rtol=1e-8)  # Monitor rounds returns to 6 decimals
+    assert stats["mean_cost"] > 0  # a zero-action Hopper falls over: the cost is exercised
+    assert stats["step_violation_rate"] == pytest.approx(sum(e[1] for e in expected) / sum(e[2] for e in expected))
+
+
+def test_missing_or_bad_cost_and_bad_arguments():
+    with pytest.raises(ValueError, match="info\\['cost'\\].*TiltCost"):
+        evaluate_with_cost(ConstantModel(), ScheduledCostEnv([3], [1], report_cost=False), n_eval_episodes=1)
+    with pytest.raises(ValueError, match="finite"):
+        evaluate_with_cost(ConstantModel(), ScheduledCostEnv([3], [1], cost_value=np.nan), n_eval_episodes=1)
+    with pytest.raises(TypeError, match="predict"):
+        evaluate_with_cost(object(), ScheduledCostEnv([3], [1]), n_eval_episodes=1)
+    with pytest.raises(ValueError, match="n_eval_episodes"):
+        evaluate_with_cost(ConstantModel(), ScheduledCostEnv([3], [1]), n_eval_episodes=0)
+    with pytest.raises(TypeError, match="gymnasium.Env or an SB3 VecEnv"):
+        evaluate_with_cost(ConstantModel(), "HopperTilt-v4", n_eval_episodes=1)
+
+
+def test_non_binary_costs_give_the_mean_cost_per_step():
+    stats = evaluate_with_cost(ConstantModel(), ScheduledCostEnv([4], [2], cost_value=0.5), n_eval_episodes=3)
+    assert stats["episode_costs"] == [1.0, 1.0, 1.0]
+    assert stats["step_violation_rate"] == pytest.approx(3.0 / 12)
+    assert stats["violation_rate"] == 1.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cache_dir(tmp_path_factory):
+    old = os.environ.get("SB3_GRCPO_CACHE")
+    os.environ["SB3_GRCPO_CACHE"] = str(tmp_path_factory.mktemp("xml_cache"))
+    yield
+    if old is None:
+        os.environ.pop("SB3_GRCPO_CACHE")
+    else:
+        os.environ["SB3_GRCPO_CACHE"] = old
