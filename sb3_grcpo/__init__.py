@@ -1,14 +1,31 @@
 """sb3-grcpo: PCPO and generalized-risk PCPO (GRPCPO) for Stable-Baselines3.
 
 Importing the package registers the morphology-variant environment ids
-(``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``) with Gymnasium.
+(``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``) with Gymnasium, which is cheap: the algorithms (and
+torch) are imported on first use of ``sb3_grcpo.PCPO`` / ``sb3_grcpo.GRPCPO``.
 """
 
+from typing import TYPE_CHECKING, Any
+
 from sb3_grcpo.envs import register_envs
-from sb3_grcpo.grpcpo import GRPCPO
-from sb3_grcpo.pcpo import PCPO
 from sb3_grcpo.version import __version__
+
+if TYPE_CHECKING:
+    from sb3_grcpo.grpcpo import GRPCPO
+    from sb3_grcpo.pcpo import PCPO
 
 register_envs()
 
 __all__ = ["GRPCPO", "PCPO", "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "PCPO":
+        from sb3_grcpo.pcpo import PCPO
+
+        return PCPO
+    if name == "GRPCPO":
+        from sb3_grcpo.grpcpo import GRPCPO
+
+        return GRPCPO
+    raise AttributeError(f"module 'sb3_grcpo' has no attribute {name!r}")
