@@ -3,7 +3,9 @@ Training throughput of PCPO and GRPCPO against sb3-contrib's TRPO and SB3's PPO,
 
 Each repeat trains every algorithm once for the same number of steps on the same env, net and
 ``n_steps`` (so machine noise hits all alike); the table reports median steps/s and the ratio to
-TRPO measured in the same run. One torch thread, DummyVecEnv.
+TRPO measured in the same run. Throughput is measured on the process's CPU time (``time.process_time``,
+one torch thread, DummyVecEnv, so the process uses one core), which other load on a shared machine
+hardly moves; wall-clock steps/s are reported beside it.
 
     python benchmarks/speed.py --env HopperShortLeg-v4 --n-envs 1 8 --steps 8192 --repeats 3
 """
@@ -52,12 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for n_envs in args.n_envs:
         samples: dict[str, list[float]] = {name: [] for name in args.algos}
+        wall: dict[str, list[float]] = {name: [] for name in args.algos}
         for repeat in range(args.repeats):
             for name in args.algos:
                 model = build(name, args.env, n_envs, args.batch, seed=repeat)
-                start = time.perf_counter()
+                start, start_wall = time.process_time(), time.perf_counter()
                 model.learn(args.steps)
-                samples[name].append(args.steps / (time.perf_counter() - start))
+                samples[name].append(args.steps / (time.process_time() - start))
+                wall[name].append(args.steps / (time.perf_counter() - start_wall))
         trpo = statistics.median(samples["TRPO"]) if "TRPO" in samples else float("nan")
         for name in args.algos:
             median = statistics.median(samples[name])
@@ -68,13 +72,16 @@ def main(argv: list[str] | None = None) -> int:
                     algo=name,
                     steps_per_s=round(median, 1),
                     ratio_to_trpo=round(median / trpo, 3),
+                    wall_steps_per_s=round(statistics.median(wall[name]), 1),
                     runs=";".join(f"{s:.0f}" for s in samples[name]),
                 )
             )
 
-    print(f"{'env':<20} {'n_envs':>6} {'algo':<6} {'steps/s':>9} {'x TRPO':>7}  runs")
+    header = f"{'env':<20} {'n_envs':>6} {'algo':<6} {'steps/s':>9} {'x TRPO':>7} {'wall':>7}"
+    print(f"{header}  runs (CPU-time steps/s)")
     for row in rows:
-        line = f"{row['env']:<20} {row['n_envs']:>6} {row['algo']:<6} {row['steps_per_s']:>9.1f} {row['ratio_to_trpo']:>7.3f}"
+        line = f"{row['env']:<20} {row['n_envs']:>6} {row['algo']:<6} {row['steps_per_s']:>9.1f}"
+        line += f" {row['ratio_to_trpo']:>7.3f} {row['wall_steps_per_s']:>7.0f}"
         print(f"{line}  {row['runs']}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
