@@ -1,0 +1,82 @@
+"""Run :func:`zoo_plugin.register` right after ``rl_zoo3`` is first imported.
+
+The installed ``sb3_grcpo_zoo.pth`` calls :func:`install` at interpreter start. It only
+puts a tiny finder on ``sys.meta_path``: nothing of torch, rl_zoo3 or sb3_grcpo is
+imported until a program imports ``rl_zoo3`` itself. rl_zoo3 has no plugin entry point
+and reads ``--algo`` choices from ``rl_zoo3.utils.ALGOS`` when ``train()`` runs, so this
+hook is what makes ``python -m rl_zoo3.train --algo grpcpo ...`` work as typed.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+import types
+import warnings
+
+TARGET = "rl_zoo3"
+
+
+class _RegisterAfterExec(importlib.abc.Loader):
+    """Wraps rl_zoo3's own loader: execute the package, restore the loader, then register."""
+
+    def __init__(self, loader: importlib.abc.Loader) -> None:
+        self.loader = loader
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> types.ModuleType | None:
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        self.loader.exec_module(module)
+        # From here on rl_zoo3 looks exactly as if it had been imported without the hook.
+        module.__loader__ = self.loader
+        if module.__spec__ is not None:
+            module.__spec__.loader = self.loader
+        try:
+            import zoo_plugin
+
+            zoo_plugin.register()
+        except Exception as error:  # the plain zoo must keep working if our side is broken
+            warnings.warn(
+                f"sb3-grcpo could not register pcpo/grpcpo into rl_zoo3 ({type(error).__name__}: {error}). "
+                "The zoo works without them; `python -m zoo_plugin.train ...` shows the full traceback.",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+
+    def __getattr__(self, name: str):
+        return getattr(self.loader, name)
+
+
+class RLZooImportHook(importlib.abc.MetaPathFinder):
+    """One-shot finder: on the first ``import rl_zoo3`` it wraps the real loader and removes itself."""
+
+    def find_spec(self, fullname: str, path=None, target=None) -> importlib.machinery.ModuleSpec | None:
+        if fullname != TARGET:
+            return None
+        uninstall()
+        spec = importlib.util.find_spec(fullname)
+        if spec is not None and spec.loader is not None:
+            spec.loader = _RegisterAfterExec(spec.loader)
+        return spec
+
+
+def install() -> None:
+    """Put the hook first on ``sys.meta_path`` (idempotent); register at once if rl_zoo3 is already imported."""
+    if TARGET in sys.modules:
+        import zoo_plugin
+
+        zoo_plugin.register()
+        return
+    if not any(isinstance(finder, RLZooImportHook) for finder in sys.meta_path):
+        sys.meta_path.insert(0, RLZooImportHook())
+
+
+def uninstall() -> None:
+    sys.meta_path[:] = [finder for finder in sys.meta_path if not isinstance(finder, RLZooImportHook)]
+
+
+def is_installed() -> bool:
+    return any(isinstance(finder, RLZooImportHook) for finder in sys.meta_path)
