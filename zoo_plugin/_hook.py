@@ -1,10 +1,16 @@
-"""Run :func:`zoo_plugin.register` right after ``rl_zoo3`` is first imported.
+"""Run :func:`zoo_plugin.register` right after ``rl_zoo3`` is first imported, and register this
+package's env ids right after ``gymnasium`` is first imported.
 
 The installed ``sb3_grcpo_zoo.pth`` calls :func:`install` at interpreter start. It only
 puts a tiny finder on ``sys.meta_path``: nothing of torch, rl_zoo3 or sb3_grcpo is
 imported until a program imports ``rl_zoo3`` itself. rl_zoo3 has no plugin entry point
 and reads ``--algo`` choices from ``rl_zoo3.utils.ALGOS`` when ``train()`` runs, so this
 hook is what makes ``python -m rl_zoo3.train --algo grpcpo ...`` work as typed.
+
+Gymnasium 1.x has no env plugin entry point either, so a process that never imports sb3_grcpo
+(a ``SubprocVecEnv`` worker started by forkserver or spawn, a script that only imports gymnasium)
+would not know ``HopperShortLeg-v4``. :class:`GymnasiumImportHook` registers the ids after the first
+``import gymnasium``; that imports only ``sb3_grcpo``'s light registration (no torch, no MuJoCo).
 """
 
 from __future__ import annotations
@@ -63,8 +69,39 @@ class RLZooImportHook(importlib.abc.MetaPathFinder):
         return spec
 
 
+class _RegisterEnvsAfterExec(_RegisterAfterExec):
+    """Wraps gymnasium's loader: execute the package, restore the loader, then register our env ids."""
+
+    def exec_module(self, module: types.ModuleType) -> None:
+        self.loader.exec_module(module)
+        module.__loader__ = self.loader
+        if module.__spec__ is not None:
+            module.__spec__.loader = self.loader
+        try:
+            import sb3_grcpo  # noqa: F401  (its import registers the ids; no torch, no MuJoCo)
+        except Exception as error:
+            warnings.warn(
+                f"sb3-grcpo could not register its env ids ({type(error).__name__}: {error}).", RuntimeWarning, stacklevel=2
+            )
+
+
+class GymnasiumImportHook(importlib.abc.MetaPathFinder):
+    """One-shot finder: on the first ``import gymnasium`` it wraps the real loader and removes itself."""
+
+    def find_spec(self, fullname: str, path=None, target=None) -> importlib.machinery.ModuleSpec | None:
+        if fullname != "gymnasium":
+            return None
+        sys.meta_path[:] = [finder for finder in sys.meta_path if not isinstance(finder, GymnasiumImportHook)]
+        spec = importlib.util.find_spec(fullname)
+        if spec is not None and spec.loader is not None:
+            spec.loader = _RegisterEnvsAfterExec(spec.loader)
+        return spec
+
+
 def install() -> None:
-    """Put the hook first on ``sys.meta_path`` (idempotent); register at once if rl_zoo3 is already imported."""
+    """Put the hooks first on ``sys.meta_path`` (idempotent); act at once where the target is already imported."""
+    if "gymnasium" not in sys.modules and not any(isinstance(finder, GymnasiumImportHook) for finder in sys.meta_path):
+        sys.meta_path.insert(0, GymnasiumImportHook())
     if TARGET in sys.modules:
         import zoo_plugin
 

@@ -1,0 +1,322 @@
+"""Phase 1 (ReferenceCostCallback) on a toy env whose episode costs and lengths are known."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from sb3_grcpo.common import callbacks as callbacks_module
+from sb3_grcpo.common.callbacks import (
+    Phase1Result,
+    ReferenceCostCallback,
+    ReferenceRollouts,
+    collect_reference_episodes,
+    frozen_vec_normalize,
+    run_reference_phase,
+)
+
+TIME_LIMIT = 8
+# Episode k costs COSTS[k] (1.0 on each of its first COSTS[k] steps) and lasts LENGTHS[k] steps
+# (terminated), or runs into the time limit where the length is None.
+COSTS = (3, 0, 5, 2, 7, 1, 4, 6)
+LENGTHS = (5, None, 6, 4, None, 3, 7, None)
+
+
+class ScheduledCostEnv(gym.Env):
+    """
+    Episodes follow a fixed schedule of costs and lengths, starting at ``offset``. An episode only
+    counts once it takes a step, so resets without steps (SB3's ``_setup_learn``) do not consume one.
+    The observation is [t / 10, episode index / 10], so VecNormalize's statistics move when updated.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, offset: int = 0, report_cost: bool = True, nan_cost: bool = False, leg_scale: float | None = None):
+        self.offset = offset
+        self.report_cost = report_cost
+        self.nan_cost = nan_cost
+        if leg_scale is not None:
+            self.leg_scale = leg_scale
+        self.observation_space = spaces.Box(-10.0, 10.0, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.episodes_started = 0
+        self._t = 0
+        self._episode = offset
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self._t / 10.0, (self.offset + self.episodes_started) / 10.0], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        if self._t == 0:
+            self._episode = (self.offset + self.episodes_started) % len(COSTS)
+            self.episodes_started += 1
+        self._t += 1
+        info = {}
+        if self.report_cost:
+            info["cost"] = float("nan") if self.nan_cost else float(self._t <= COSTS[self._episode])
+        length = LENGTHS[self._episode]
+        terminated = length is not None and self._t >= length
+        return self._obs(), float(action[0]), terminated, False, info
+
+
+def _expected(episode: int) -> tuple[int, int, bool]:
+    """(cost, length, time-out) of scheduled episode ``episode``."""
+    index = episode % len(COSTS)
+    length = LENGTHS[index]
+    return COSTS[index], TIME_LIMIT if length is None else length, length is None
+
+
+def _make_env(n_envs: int = 1, **kwargs) -> DummyVecEnv:
+    return DummyVecEnv([lambda i=i: TimeLimit(ScheduledCostEnv(offset=3 * i, **kwargs), TIME_LIMIT) for i in range(n_envs)])
+
+
+def _ppo(env, n_steps: int = 16) -> PPO:
+    return PPO(
+        "MlpPolicy", env, n_steps=n_steps, batch_size=16, n_epochs=1, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu"
+    )
+
+
+def _start_phase1(model: PPO, callback: ReferenceCostCallback) -> None:
+    """What ``learn`` does before the first rollout: set up (reset the env, logger), then on_training_start."""
+    _, callback_list = model._setup_learn(total_timesteps=model.n_steps * model.n_envs, callback=callback)
+    callback_list.on_training_start(locals(), globals())
+
+
+def test_collects_exactly_the_known_episodes():
+    env = _make_env()
+    model = _ppo(env)
+    callback = ReferenceCostCallback(5, leg_scale=1.0)
+    _start_phase1(model, callback)
+    rollouts = callback.result.rollouts
+    expected = [_expected(k) for k in range(5)]
+    np.testing.assert_array_equal(rollouts.episode_costs, [cost for cost, _, _ in expected])
+    np.testing.assert_array_equal(rollouts.episode_lengths, [length for _, length, _ in expected])
+    np.testing.assert_array_equal(rollouts.timeouts, [timeout for _, _, timeout in expected])
+    assert rollouts.n_episodes == 5 and rollouts.n_steps == sum(length for _, length, _ in expected)
+    # Per-step arrays are episode-contiguous and consistent with the episode sums.
+    assert rollouts.observations.shape == (rollouts.n_steps, 2)
+    for episode, part in enumerate(rollouts.episode_slices()):
+        assert rollouts.costs[part].sum() == rollouts.episode_costs[episode]
+        assert rollouts.episode_starts[part.start] and not rollouts.episode_starts[part.start + 1 : part.stop].any()
+        np.testing.assert_allclose(rollouts.observations[part, 0], np.arange(part.stop - part.start) / 10.0, rtol=1e-6)
+    for timeout, terminal in zip(rollouts.timeouts, rollouts.terminal_observations, strict=True):
+        assert terminal is not None and terminal.shape == (2,)
+        if timeout:
+            assert terminal[0] == pytest.approx(TIME_LIMIT / 10.0)
+    # Rewards are the sum of the (clipped) actions: within [-length, length].
+    assert np.all(np.abs(rollouts.episode_rewards) <= rollouts.episode_lengths)
+
+
+def test_phase1_leaves_the_model_as_sb3_expects_and_runs_once():
+    env = _make_env(n_envs=2)
+    model = _ppo(env)
+    callback = ReferenceCostCallback(6, leg_scale=1.0)
+    _start_phase1(model, callback)
+    result = callback.result
+    assert isinstance(result, Phase1Result)
+    assert model.num_timesteps == 0
+    # Fresh episodes everywhere: t = 0 in every observation, episode starts all True.
+    np.testing.assert_array_equal(model._last_obs[:, 0], [0.0, 0.0])
+    # ... and not the stale observation of before Phase 1: its episode counter has moved on.
+    expected_counter = (np.array([0, 3]) + np.array(env.get_attr("episodes_started"))) / 10.0
+    np.testing.assert_allclose(model._last_obs[:, 1], expected_counter, rtol=1e-6)
+    # (A sub-env done with its share keeps stepping, unrecorded, until the other one is done too.)
+    assert all(started >= 3 for started in env.get_attr("episodes_started"))
+    np.testing.assert_array_equal(model._last_episode_starts, [True, True])
+    assert env.get_attr("_t") == [0, 0]
+    # Each sub-env ran its share (3 + 3) of the schedule; costs as scheduled (offsets 0 and 3).
+    expected_costs = sorted([_expected(k)[0] for k in range(3)] + [_expected(3 + k)[0] for k in range(3)])
+    assert sorted(result.rollouts.episode_costs.tolist()) == expected_costs
+    # A second start does nothing: no env step, the same result.
+    started = env.get_attr("episodes_started")
+    callback.on_training_start(locals(), globals())
+    assert callback.result is result and env.get_attr("episodes_started") == started
+    # Logged inside learn's set-up.
+    logged = model.logger.name_to_value
+    assert logged["phase1/mu_ref"] == pytest.approx(np.mean(expected_costs))
+    assert logged["phase1/sigma_ref"] == pytest.approx(np.std(expected_costs))
+    assert logged["phase1/median"] == pytest.approx(np.median(expected_costs))
+    assert logged["phase1/n_episodes"] == 6 and logged["phase1/fit_max_error"] <= 0.05
+    assert logged["phase1/fit_iterations"] == result.fit.iterations
+    for name in ("delta_min", "delta_target", "delta_max"):
+        assert logged[f"phase1/cost_limit_{name}"] == pytest.approx(result.cost_limits[name])
+    assert result.cost_limits["delta_min"] < result.cost_limits["delta_target"] < result.cost_limits["delta_max"]
+    assert result.deltas == {"delta_min": 0.1, "delta_target": 0.5, "delta_max": 0.9}
+
+
+def test_plain_ppo_learn_with_the_callback(monkeypatch):
+    runs = []
+    original = callbacks_module.run_reference_phase
+    monkeypatch.setattr(
+        callbacks_module, "run_reference_phase", lambda *args, **kwargs: runs.append(1) or original(*args, **kwargs)
+    )
+    env = _make_env()
+    model = _ppo(env, n_steps=32)
+    callback = ReferenceCostCallback(5)
+    with pytest.warns(UserWarning, match="leg_scale"):
+        model.learn(64, callback=callback)
+    # Phase 1's ~30 steps are not counted: exactly two rollouts of 32.
+    assert model.num_timesteps == 64
+    np.testing.assert_array_equal(callback.result.rollouts.episode_costs, [_expected(k)[0] for k in range(5)])
+    assert callback.result.leg_scale == 1.0
+    # Learning again with the same callback does not redo Phase 1.
+    result = callback.result
+    model.learn(32, callback=callback, reset_num_timesteps=False)
+    assert callback.result is result and model.num_timesteps == 96
+    assert len(runs) == 1
+
+
+def test_vec_normalize_statistics_are_untouched():
+    env = VecNormalize(_make_env(n_envs=2), norm_obs=True, norm_reward=True, gamma=0.99)
+    # Give the statistics some history first.
+    env.reset()
+    for _ in range(20):
+        env.step(np.zeros((2, 1), dtype=np.float32))
+    model = _ppo(env)
+    callback = ReferenceCostCallback(4, leg_scale=1.0)
+    _, callback_list = model._setup_learn(total_timesteps=16, callback=callback)
+    mean, var, count = env.obs_rms.mean.copy(), env.obs_rms.var.copy(), env.obs_rms.count
+    ret_mean, ret_var, ret_count = env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count
+    callback_list.on_training_start(locals(), globals())
+    np.testing.assert_array_equal(env.obs_rms.mean, mean)
+    np.testing.assert_array_equal(env.obs_rms.var, var)
+    assert env.obs_rms.count == count
+    assert (env.ret_rms.mean, env.ret_rms.var, env.ret_rms.count) == (ret_mean, ret_var, ret_count)
+    assert env.training  # restored
+    # The recorded observations are the normalised ones the policy saw; rewards are the raw ones.
+    rollouts = callback.result.rollouts
+    starts = rollouts.observations[rollouts.episode_starts]
+    np.testing.assert_allclose(starts[:, 0], env.normalize_obs(np.zeros((len(starts), 2), dtype=np.float32))[:, 0], rtol=1e-5)
+    assert np.all(np.abs(rollouts.episode_rewards) <= rollouts.episode_lengths)
+    np.testing.assert_allclose(model._last_original_obs[:, 0], [0.0, 0.0])
+    # Frozen while inside the context only.
+    with frozen_vec_normalize(env) as vec_normalize:
+        assert vec_normalize is env and not env.training
+    assert env.training
+
+
+def test_missing_cost_raises_naming_tiltcost():
+    env = _make_env(report_cost=False)
+    with pytest.raises(ValueError, match="TiltCost") as error:
+        collect_reference_episodes(_ppo(env).policy, env, 2)
+    assert "ScheduledCostEnv" in str(error.value)
+
+
+def test_nan_cost_raises():
+    env = _make_env(nan_cost=True)
+    with pytest.raises(ValueError, match="non-finite"):
+        collect_reference_episodes(_ppo(env).policy, env, 2)
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match=">= 2"):
+        ReferenceCostCallback(1)
+    env = _make_env()
+    policy = _ppo(env).policy
+    with pytest.raises(TypeError, match="VecEnv"):
+        collect_reference_episodes(policy, TimeLimit(ScheduledCostEnv(), TIME_LIMIT), 2)
+    with pytest.raises(RuntimeError, match="max_steps"):
+        collect_reference_episodes(policy, env, 5, max_steps=10)
+
+
+def test_leg_scale_comes_from_the_env_and_deltas_from_the_model(tmp_path):
+    env = _make_env(leg_scale=1.2)
+    model = _ppo(env)
+    model.delta_min, model.delta_target, model.delta_max = 0.0, 0.4, 0.8
+    callback = ReferenceCostCallback(4, plot_path=tmp_path / "risk.png")
+    # delta_min = 0 lies outside h_psi's range: its limit is the bracket end, far below every reference cost.
+    with pytest.warns(UserWarning, match="below the smallest reference cost"), pytest.warns(RuntimeWarning, match="outside"):
+        _start_phase1(model, callback)
+    result = callback.result
+    assert result.leg_scale == 1.2 and float(result.network.leg_scale) == pytest.approx(1.2)
+    assert result.deltas == {"delta_min": 0.0, "delta_target": 0.4, "delta_max": 0.8}
+    assert result.cost_limits["delta_min"] < result.rollouts.episode_costs.min()
+    assert (tmp_path / "risk.png").stat().st_size > 0
+
+
+def test_install_reference_is_called_and_phase1_done_skips():
+    class ModelWithReference(PPO):
+        installed: list = []
+
+        def install_reference(self, result):
+            self.installed.append(result)
+            self.phase1_done = True
+
+    env = _make_env()
+    model = ModelWithReference(
+        "MlpPolicy", env, n_steps=16, batch_size=16, n_epochs=1, policy_kwargs={"net_arch": [8]}, seed=0
+    )
+    callback = ReferenceCostCallback(3, leg_scale=0.8)
+    _start_phase1(model, callback)
+    assert model.installed == [callback.result]
+    # A fresh callback on a model that already has its reference does nothing.
+    again = ReferenceCostCallback(3, leg_scale=0.8)
+    started = env.get_attr("episodes_started")
+    _start_phase1(model, again)
+    assert again.result is None and env.get_attr("episodes_started") == started
+
+
+def test_reference_policy_other_than_the_model():
+    env = _make_env()
+    reference = _ppo(env)
+    model = PPO("MlpPolicy", env, n_steps=16, batch_size=16, policy_kwargs={"net_arch": [4]}, seed=1)
+    callback = ReferenceCostCallback(3, reference_policy=reference, leg_scale=1.0, deterministic=True)
+    _start_phase1(model, callback)
+    assert callback.result.rollouts.deterministic
+    # The costs are the schedule's whatever the policy (they do not depend on the actions).
+    np.testing.assert_array_equal(callback.result.rollouts.episode_costs, [_expected(k)[0] for k in range(3)])
+    wrong = DummyVecEnv([lambda: TimeLimit(_OneDimensional(), TIME_LIMIT)])
+    model_wrong = PPO("MlpPolicy", wrong, n_steps=16, batch_size=16, policy_kwargs={"net_arch": [4]}, seed=1)
+    with pytest.raises(ValueError, match="observation space"):
+        _start_phase1(model_wrong, ReferenceCostCallback(3, reference_policy=reference, leg_scale=1.0))
+
+
+class _OneDimensional(ScheduledCostEnv):
+    def __init__(self):
+        super().__init__()
+        self.observation_space = spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
+
+    def _obs(self) -> np.ndarray:
+        return np.zeros(3, dtype=np.float32)
+
+
+def test_discounted_cost_returns():
+    rollouts = ReferenceRollouts(
+        episode_costs=np.array([2.0, 1.0]),
+        episode_lengths=np.array([3, 2]),
+        episode_rewards=np.zeros(2),
+        observations=np.zeros((5, 1)),
+        costs=np.array([1.0, 0.0, 1.0, 0.0, 1.0]),
+        episode_starts=np.array([True, False, False, True, False]),
+        timeouts=np.array([False, True]),
+        terminal_observations=[None, np.zeros(1)],
+    )
+    gamma = 0.5
+    np.testing.assert_allclose(rollouts.discounted_cost_returns(gamma), [1.25, 0.5, 1.0, 0.5, 1.0])
+    # Bootstrapping only the timed-out episode's tail.
+    np.testing.assert_allclose(
+        rollouts.discounted_cost_returns(gamma, terminal_values=[10.0, 4.0]), [1.25, 0.5, 1.0, 1.5, 3.0]
+    )
+    with pytest.raises(ValueError, match="gamma"):
+        rollouts.discounted_cost_returns(1.5)
+
+
+def test_run_reference_phase_standalone():
+    env = _make_env()
+    result = run_reference_phase(_ppo(env).policy, env, n_reference_episodes=6, leg_scale=0.8, fit_kwargs={"max_error": 0.04})
+    costs = [_expected(k)[0] for k in range(6)]
+    np.testing.assert_array_equal(result.rollouts.episode_costs, costs)
+    assert result.fit.converged and result.fit.max_error <= 0.04
+    assert result.fit.mu_ref == pytest.approx(np.mean(costs))
+    np.testing.assert_allclose(result.network.risk_percentiles(costs), result.fit.labels, atol=0.04 + 1e-6)
+    assert not any(parameter.requires_grad for parameter in result.network.parameters())
+    with pytest.raises(ValueError, match=">= 2"):
+        run_reference_phase(_ppo(env).policy, env, n_reference_episodes=1)
