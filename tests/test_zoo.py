@@ -103,6 +103,23 @@ def make_source_run(logs: Path, env_id: str, run_id: int, normalized: bool = Tru
 # mechanism and packaging
 
 
+def test_fresh_processes_know_the_env_ids_without_importing_sb3_grcpo(zoo_env, tmp_path):
+    """SubprocVecEnv workers (forkserver) import gymnasium, not sb3_grcpo: the hook registers the ids there."""
+    code = """
+import sys
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
+env = make_vec_env("HopperShortLeg-v4", n_envs=2, vec_env_cls=SubprocVecEnv)
+env.reset()
+_, _, _, infos = env.step(np.zeros((2, 3)))
+print("cost" in infos[0], env.get_attr("leg_scale"))
+env.close()
+"""
+    out = run(["-c", code], tmp_path, zoo_env).stdout.strip().splitlines()[-1]
+    assert out == "True [0.8, 0.8]"
+
+
 def test_interpreter_start_stays_light_and_importing_rl_zoo3_registers(zoo_env, tmp_path):
     code = """
 import json, sys
