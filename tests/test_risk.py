@@ -11,7 +11,6 @@ import torch as th
 
 from sb3_grcpo.common.risk import (
     GeneralizedRiskNetwork,
-    _loss_and_gradients,
     adaptive_threshold_update,
     fit_risk_network,
     plot_risk_map,
@@ -115,21 +114,6 @@ def test_inputs_are_conditioned_against_saturation():
     np.testing.assert_allclose(features[1].numpy(), [0.0, -math.log1p(30.0), 0.0, 0.8], rtol=1e-6)
     with pytest.raises(ValueError, match=r"\(N, 4\)"):
         network(th.zeros(3, 3))
-
-
-def test_hand_written_gradients_equal_autograd():
-    th.manual_seed(3)
-    network = GeneralizedRiskNetwork()
-    inputs = th.randn(30, 4) * th.tensor([1.0, 20.0, 5.0, 0.2]) + th.tensor([0.0, 30.0, 10.0, 1.0])
-    labels = th.rand(30)
-    features = network.condition_inputs(inputs)
-    predictions, loss, gradients = _loss_and_gradients(network, features.detach(), labels)
-    reference_loss = ((network(inputs).reshape(-1) - labels) ** 2).mean()
-    reference = th.autograd.grad(reference_loss, list(network.parameters()))
-    assert float(loss) == pytest.approx(float(reference_loss.detach()), rel=1e-6)
-    assert not any(gradient.requires_grad for gradient in gradients)
-    for manual, automatic in zip(gradients, reference, strict=True):
-        np.testing.assert_allclose(manual.numpy(), automatic.numpy(), rtol=1e-4, atol=1e-7)
 
 
 # ---------------------------------------------------------------- eq. 13 fit

@@ -349,50 +349,6 @@ def _init_first_layer_biases(network: GeneralizedRiskNetwork, features: th.Tenso
         first.bias.copy_(-weight[:, 0] * centres - weight[:, 1:] @ context)
 
 
-@th.no_grad()
-def _loss_and_gradients(
-    network: GeneralizedRiskNetwork, features: th.Tensor, labels: th.Tensor
-) -> tuple[th.Tensor, th.Tensor, list[th.Tensor]]:
-    """
-    Forward pass and hand-written backward pass of eq. 13's MSE for a full batch (N, 4) of
-    conditioned inputs. Equal to autograd's gradients (tested) at a fraction of its per-op overhead,
-    which dominates for a network this small: the fit runs thousands of full-batch steps.
-
-    :return: (predictions (N,), loss, gradients in ``network.parameters()`` order)
-    """
-    weights = network.effective_weights()
-    layers = network.layers
-    activations = [features]
-    hidden = features
-    for weight, layer in zip(weights[:-1], layers[:-1], strict=True):
-        hidden = th.tanh(th.addmm(layer.bias, hidden, weight.t()))
-        activations.append(hidden)
-    logits = th.addmm(layers[-1].bias, hidden, weights[-1].t())
-    predictions = th.sigmoid(logits).reshape(-1)
-    residual = predictions - labels
-    loss = (residual * residual).mean()
-
-    n_samples = features.shape[0]
-    grad_pre = (2.0 / n_samples) * (residual * predictions * (1.0 - predictions)).unsqueeze(1)  # d loss / d logits
-    gradients: list[th.Tensor] = [th.empty(0)] * (2 * len(layers))
-    for index in range(len(layers) - 1, -1, -1):
-        layer_input = activations[index]
-        grad_weight = grad_pre.t() @ layer_input
-        grad_bias = grad_pre.sum(dim=0)
-        raw_weight = layers[index].weight
-        if index == 0:
-            # Only the C~ column goes through softplus.
-            grad_raw = th.cat([grad_weight[:, :1] * th.sigmoid(raw_weight[:, :1]), grad_weight[:, 1:]], dim=1)
-        else:
-            grad_raw = grad_weight * th.sigmoid(raw_weight)
-        gradients[2 * index] = grad_raw
-        gradients[2 * index + 1] = grad_bias
-        if index > 0:
-            grad_hidden = grad_pre @ weights[index]
-            grad_pre = grad_hidden * (1.0 - layer_input * layer_input)
-    return predictions.detach(), loss.detach(), gradients
-
-
 def fit_risk_network(
     network: GeneralizedRiskNetwork,
     episode_costs: np.ndarray | Sequence[float],
@@ -479,22 +435,20 @@ def fit_risk_network(
         _init_first_layer_biases(network, features)
 
     parameters = list(network.parameters())
-    try:  # the fused kernel is ~3x faster per step for a network this small
-        optimizer = th.optim.Adam(parameters, lr=lr, fused=True)
-    except (RuntimeError, ValueError):
-        optimizer = th.optim.Adam(parameters, lr=lr)
+    optimizer = th.optim.Adam(parameters, lr=lr, fused=True)  # fused: ~3x faster per step for a network this small
     start = time.perf_counter()
     iterations = 0
-    with th.no_grad():
-        while True:
-            predictions, loss, gradients = _loss_and_gradients(network, features, label_tensor)
-            error = float((predictions - label_tensor).abs().max())
-            if error <= max_error or iterations >= max_iterations:
-                break
-            for parameter, gradient in zip(parameters, gradients, strict=True):
-                parameter.grad = gradient
-            optimizer.step()
-            iterations += 1
+    while True:
+        predictions = network._forward_conditioned(features).reshape(-1)
+        residual = predictions - label_tensor
+        loss = (residual * residual).mean()
+        error = float(residual.detach().abs().max())
+        if error <= max_error or iterations >= max_iterations:
+            break
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        iterations += 1
     fit_seconds = time.perf_counter() - start
     for parameter in parameters:
         parameter.grad = None
