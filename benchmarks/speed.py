@@ -1,9 +1,10 @@
 """
-Training throughput of PCPO and GRPCPO against sb3-contrib's TRPO and SB3's PPO, interleaved in one run.
+Training throughput of PCPO and GRPCPO (Phase 2) against sb3-contrib's TRPO and SB3's PPO, interleaved in one run.
 
 Each repeat trains every algorithm once for the same number of steps on the same env, net and
 ``n_steps`` (so machine noise hits all alike); the table reports median steps/s and the ratio to
-TRPO measured in the same run. Throughput is measured on the process's CPU time (``time.process_time``,
+TRPO measured in the same run. Every model first learns one untimed update (GRPCPO also runs its
+Phase 1 there); the timed part is the training after it. Throughput is measured on the process's CPU time (``time.process_time``,
 one torch thread, DummyVecEnv, so the process uses one core), which other load on a shared machine
 hardly moves; wall-clock steps/s are reported beside it.
 
@@ -23,7 +24,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
-from sb3_grcpo import PCPO
+from sb3_grcpo import GRPCPO, PCPO
 
 
 def build(name: str, env_id: str, n_envs: int, n_steps_total: int, seed: int):
@@ -36,6 +37,8 @@ def build(name: str, env_id: str, n_envs: int, n_steps_total: int, seed: int):
         return PPO("MlpPolicy", env, batch_size=64, **common)
     if name == "PCPO":
         return PCPO("MlpPolicy", env, batch_size=128, **common)
+    if name == "GRPCPO":  # pi_ref = its own initial policy; Phase 1 happens in the untimed warm-up
+        return GRPCPO("MlpPolicy", env, batch_size=128, n_reference_episodes=5, **common)
     raise ValueError(name)
 
 
@@ -46,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=8192, help="training steps per measurement")
     parser.add_argument("--batch", type=int, default=2048, help="samples per update (n_steps * n_envs)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--algos", nargs="+", default=["PCPO", "TRPO", "PPO"])
+    parser.add_argument("--algos", nargs="+", default=["PCPO", "GRPCPO", "TRPO", "PPO"])
     parser.add_argument("--out", default="benchmarks/results/speed.csv")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
@@ -58,8 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         for repeat in range(args.repeats):
             for name in args.algos:
                 model = build(name, args.env, n_envs, args.batch, seed=repeat)
+                model.learn(args.batch)  # warm-up: one update (and GRPCPO's Phase 1), not timed
                 start, start_wall = time.process_time(), time.perf_counter()
-                model.learn(args.steps)
+                model.learn(args.steps, reset_num_timesteps=False)
                 samples[name].append(args.steps / (time.process_time() - start))
                 wall[name].append(args.steps / (time.perf_counter() - start_wall))
         trpo = statistics.median(samples["TRPO"]) if "TRPO" in samples else float("nan")

@@ -471,7 +471,7 @@ def fit_risk_network(
         median=float(np.median(costs)),
         labels=labels,
         iterations=iterations,
-        final_loss=float(loss),
+        final_loss=float(loss.detach()),
         max_error=error,
         converged=converged,
         sigma_floored=sigma_floored,
