@@ -4,9 +4,9 @@ Training throughput of PCPO and GRPCPO (Phase 2) against sb3-contrib's TRPO and 
 Each repeat trains every algorithm once for the same number of steps on the same env, net and
 ``n_steps`` (so machine noise hits all alike); the table reports median steps/s and the ratio to
 TRPO measured in the same run. Every model first learns one untimed update (GRPCPO also runs its
-Phase 1 there); the timed part is the training after it. Throughput is measured on the process's CPU time (``time.process_time``,
-one torch thread, DummyVecEnv, so the process uses one core), which other load on a shared machine
-hardly moves; wall-clock steps/s are reported beside it.
+Phase 1 there); the timed part is the training after it. Throughput is measured on the process's
+CPU time (``time.process_time``; one torch thread and DummyVecEnv, so the process uses one core),
+which other load on a shared machine hardly moves; wall-clock steps/s are reported beside it.
 
     python benchmarks/speed.py --env HopperShortLeg-v4 --n-envs 1 8 --steps 8192 --repeats 3
 """
