@@ -83,6 +83,7 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     model = GRPCPO.load_source(hopper_source, env="HopperShortLeg-v4", seed=0, **TINY)
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
     model.learn(384)
+    model.logger.close()
     assert model.phase1_done and len(calls) == 1
     assert model.num_timesteps == 384  # Phase 1 steps do not count
     assert model.reference_costs is not None and len(model.reference_costs) == 3
