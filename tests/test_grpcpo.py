@@ -110,6 +110,8 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     np.testing.assert_array_equal(loaded.reference_costs, model.reference_costs)
     for costs in (10.0, 40.0, 90.0):
         assert loaded.risk_network.risk_percentile(costs) == pytest.approx(model.risk_network.risk_percentile(costs))
+    png = loaded.plot_risk_map(tmp_path / "risk_map.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     loaded.learn(128, reset_num_timesteps=False)
     assert len(calls) == 1  # resume skips Phase 1
     assert loaded.num_timesteps == 384 + 128

@@ -9,7 +9,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from sb3_grcpo.common.callbacks import Phase1Result, ReferenceCostCallback
 from sb3_grcpo.common.constraints import RISK_LINEARIZATIONS, CostConstraint, GaussianRiskMap, GeneralizedRiskConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.common.risk import GeneralizedRiskNetwork, validate_threshold_bounds
+from sb3_grcpo.common.risk import GeneralizedRiskNetwork, plot_risk_map, validate_threshold_bounds
 from sb3_grcpo.pcpo.pcpo import PCPO
 
 SelfGRPCPO = TypeVar("SelfGRPCPO", bound="GRPCPO")
@@ -164,6 +164,20 @@ class GRPCPO(PCPO):
         if self.warm_start_cost_critic:
             loss = self.fit_cost_critic(result.rollouts.observations, result.rollouts.discounted_cost_returns(self.gamma))
             self.logger.record("phase1/cost_critic_loss", loss)
+
+    def plot_risk_map(self, path: str | Path) -> Path:
+        """
+        Draw h_psi against the empirical CDF of the Phase-1 costs (PNG), with the cost limits that
+        delta_min, delta_target and delta_max stand for.
+
+        :param path: the PNG to write
+        :return: the path written
+        """
+        if not self.phase1_done or self.reference_costs is None:
+            raise RuntimeError("There is no risk map before Phase 1: call learn() first.")
+        return plot_risk_map(
+            self.risk_network, self.reference_costs, path, deltas=(self.delta_min, self.delta_target, self.delta_max)
+        )
 
     def _phase1_callback(self) -> ReferenceCostCallback:
         return ReferenceCostCallback(
