@@ -1,0 +1,477 @@
+"""The cells of the evaluation grid: what one cell trains or evaluates, and where it keeps its files.
+
+A cell is named by a path-like id that is also its folder under the results directory:
+
+=========================================  ==========================================================
+``source/{Robot}Tilt-v4/ppo/seed{s}``      PPO source on the stock body (ppo.yml)
+``zero-shot/{env}/source/seed{s}``         the source run unchanged on a body ({env} includes Tilt)
+``train/{env}/{method}/seed{s}``           a method trained on a target variant (compare and ablate)
+=========================================  ==========================================================
+
+Compare and ablate share ``train/`` cells: the full GRPCPO cell of the ablation is the comparison's.
+
+A cell folder holds ``model.zip`` and ``vecnormalize.pkl`` (training cells), ``eval.csv``
+(periodic deterministic evaluation), ``train_episodes.csv`` (every training episode's stochastic
+return, cost, length), ``progress.csv`` (the SB3 logger) and, written atomically last,
+``result.json``: a cell is finished exactly when that file exists.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_grcpo.experiments.callbacks import EVAL_COLUMNS, TRAIN_COLUMNS, CostEvalCallback, TrainingEpisodeRecorder
+from sb3_grcpo.experiments.config import (
+    ABLATION_ARMS,
+    ABLATION_DEPENDENT_ARMS,
+    ARM_GRPCPO_KWARGS,
+    COMPARE_METHODS,
+    SOURCE_VARIANT,
+    MethodSettings,
+    algo_parameters,
+    check_budget,
+    env_id,
+    method_settings,
+    split_env_id,
+)
+
+RESULT_FILE = "result.json"
+LOCK_FILE = ".lock"
+#: Seconds between checks while another process holds a cell.
+LOCK_POLL_SECONDS = 5.0
+#: Training episodes summarised as "the training rollouts' end" in the tables.
+LAST_TRAIN_EPISODES = 20
+#: Every method a train/ cell can hold.
+TRAIN_METHODS: tuple[str, ...] = tuple(dict.fromkeys([*COMPARE_METHODS, *ABLATION_ARMS]))
+
+
+@dataclass
+class Experiment:
+    """The settings shared by every cell of a results folder.
+
+    :param results_dir: where cells live
+    :param budget: environment steps of a training cell (``source`` and ``train`` each have theirs)
+    :param overrides: per algorithm hyperparameter overrides on top of the yml files
+    :param eval_freq: steps between periodic evaluations
+    :param eval_episodes: episodes per periodic evaluation
+    :param final_eval_episodes: episodes of the final evaluation (the paper: 50)
+    :param source_seed: which source seed the transfer methods start from
+    """
+
+    results_dir: str
+    budget: int = 0
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    eval_freq: int = 10_000
+    eval_episodes: int = 10
+    final_eval_episodes: int = 50
+    source_seed: int = 0
+
+    @property
+    def root(self) -> Path:
+        return Path(self.results_dir)
+
+
+# ------------------------------------------------------------------------------------------ ids
+def source_cell(robot: str, seed: int) -> str:
+    return f"source/{env_id(robot, SOURCE_VARIANT)}/ppo/seed{seed}"
+
+
+def zero_shot_cell(env: str, seed: int) -> str:
+    return f"zero-shot/{env}/source/seed{seed}"
+
+
+def train_cell(env: str, method: str, seed: int) -> str:
+    return f"train/{env}/{method}/seed{seed}"
+
+
+def parse_cell(cell: str) -> tuple[str, str, str, int]:
+    """``"train/HopperLongLeg-v4/pcpo/seed0"`` -> ``("train", "HopperLongLeg-v4", "pcpo", 0)``."""
+    kind, env, method, seed = cell.split("/")
+    return kind, env, method, int(seed.removeprefix("seed"))
+
+
+def robot_of(env: str) -> str:
+    """``"HopperLongLeg-v4"`` -> ``"Hopper"``."""
+    return split_env_id(env)[0]
+
+
+def cell_dir(experiment: Experiment, cell: str) -> Path:
+    return experiment.root / cell
+
+
+def is_finished(experiment: Experiment, cell: str) -> bool:
+    """A cell is finished when its result file exists."""
+    return (cell_dir(experiment, cell) / RESULT_FILE).is_file()
+
+
+def read_result(experiment: Experiment, cell: str) -> dict[str, Any]:
+    with (cell_dir(experiment, cell) / RESULT_FILE).open() as handle:
+        return json.load(handle)
+
+
+def source_dir(experiment: Experiment, robot: str) -> Path:
+    """The finished source run folder of ``robot`` (the zip + vecnormalize.pkl).
+
+    :raises FileNotFoundError: when ``sb3-grcpo source`` has not produced it
+    """
+    cell = source_cell(robot, experiment.source_seed)
+    if not is_finished(experiment, cell):
+        raise FileNotFoundError(
+            f"The {robot} source ({experiment.root / cell}) is missing: run "
+            f"`sb3-grcpo source --robots {robot} --seeds {experiment.source_seed} --results-dir {experiment.results_dir}` "
+            "first (`sb3-grcpo pipeline` does it)."
+        )
+    return cell_dir(experiment, cell)
+
+
+# ------------------------------------------------------------------------------------------ files
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename (never a half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    write_atomic(path, json.dumps(data, indent=1, default=_json_default))
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    return str(value)
+
+
+def write_csv(path: Path, frame: pd.DataFrame) -> None:
+    write_atomic(path, frame.to_csv(index=False))
+
+
+class CellLock:
+    """Exclusive claim of a cell folder by one process (``.lock`` holding ``host:pid``), so that two
+    stages sharing a cell (compare and ablate) do not train it twice at once. A lock left by a dead
+    process on this host is taken over."""
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / LOCK_FILE
+        self.owner = f"{socket.gethostname()}:{os.getpid()}"
+
+    def _holder_alive(self) -> bool:
+        try:
+            host, pid = self.path.read_text().rsplit(":", 1)
+        except (FileNotFoundError, ValueError):
+            return False
+        if host != socket.gethostname():
+            return True
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return False
+        except (PermissionError, ValueError):
+            return True
+        return True
+
+    def acquire(self) -> bool:
+        """:return: True when this process now holds the lock, False when a live process does."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                if self._holder_alive():
+                    return False
+                self.path.unlink(missing_ok=True)
+                continue
+            with os.fdopen(fd, "w") as handle:
+                handle.write(self.owner)
+            return True
+        return False
+
+    def release(self) -> None:
+        try:
+            if self.path.read_text() == self.owner:
+                self.path.unlink()
+        except FileNotFoundError:
+            pass
+
+
+# ------------------------------------------------------------------------------------------ envs
+def make_train_env(env: str, settings: MethodSettings, seed: int, normalize: bool) -> Any:
+    """``make_vec_env`` (Monitor-wrapped DummyVecEnv), with VecNormalize when asked for."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_vec_env(env, n_envs=settings.n_envs, seed=seed)
+    if normalize and settings.normalize is not None:
+        venv = VecNormalize(venv, **settings.normalize)
+    return venv
+
+
+def make_eval_env(env: str, seed: int, normalized: bool) -> Any:
+    """One Monitor-wrapped env, with a frozen VecNormalize (statistics synced from the training env)."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_vec_env(env, n_envs=1, seed=seed)
+    if normalized:
+        venv = VecNormalize(venv, training=False, norm_reward=False)
+    return venv
+
+
+# ------------------------------------------------------------------------------------------ models
+def _filtered(kwargs: dict[str, Any], algo: str) -> dict[str, Any]:
+    allowed = algo_parameters(algo)
+    return {k: v for k, v in kwargs.items() if k in allowed}
+
+
+def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tuple[Any, dict[str, Any]]:
+    """Build the model of a training cell.
+
+    :return: the model and what it was built with (recorded in the result)
+    :raises FileNotFoundError: when a transfer method's source is missing
+    """
+    from sb3_grcpo import PCPO
+
+    overrides = experiment.overrides
+    info: dict[str, Any] = {}
+    if method in ("ppo", "source"):
+        from stable_baselines3 import PPO
+
+        settings = method_settings("ppo", env, overrides)
+        model = PPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **settings.kwargs)
+    elif method == "pcpo":
+        settings = method_settings("pcpo", env, overrides)
+        model = PCPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **settings.kwargs)
+    elif method.startswith("grpcpo"):
+        from sb3_grcpo.grpcpo import GRPCPO
+
+        settings = method_settings("grpcpo", env, overrides)
+        source = source_dir(experiment, robot_of(env))
+        kwargs = {**settings.kwargs, **ARM_GRPCPO_KWARGS[method]}
+        venv = make_train_env(env, settings, seed, normalize=False)  # the source's VecNormalize comes along
+        if method == "grpcpo_random_init":
+            from sb3_grcpo.common.source import read_source_data, resolve_source
+
+            source_kwargs = read_source_data(resolve_source(source)).get("policy_kwargs", {})
+            kwargs["policy_kwargs"] = dict(source_kwargs)
+            model = GRPCPO(settings.policy, venv, source=None, reference_source=str(source), seed=seed, verbose=0, **kwargs)
+        else:
+            model = GRPCPO(settings.policy, venv, source=str(source), seed=seed, verbose=0, **kwargs)
+        info["source"] = str(source)
+    elif method == "pcpo_source_quantile":
+        # The same settings as GRPCPO's (grpcpo.yml, PCPO's part), from the same source, with the absolute
+        # cost limit that delta_target stands for in the matching GRPCPO cell.
+        settings = method_settings("grpcpo", env, overrides)
+        source = source_dir(experiment, robot_of(env))
+        reference_cell = train_cell(env, ABLATION_DEPENDENT_ARMS[method], seed)
+        if not is_finished(experiment, reference_cell):
+            raise FileNotFoundError(
+                f"{method} needs the finished GRPCPO cell {experiment.root / reference_cell} (its reference cost quantile): "
+                "run `sb3-grcpo ablate` with its default arms (it trains GRPCPO first)."
+            )
+        cost_limit = float(read_result(experiment, reference_cell)["grpcpo"]["reference_quantile_at_delta_target"])
+        kwargs = _filtered(settings.kwargs, "pcpo")
+        kwargs["cost_limit"] = cost_limit
+        venv = make_train_env(env, settings, seed, normalize=False)
+        model = PCPO(settings.policy, venv, source=str(source), seed=seed, verbose=0, **kwargs)
+        info.update(source=str(source), cost_limit=cost_limit, cost_limit_from=reference_cell)
+    else:
+        raise ValueError(f"Unknown method {method!r}: use one of {list(TRAIN_METHODS)}.")
+    info["algo"] = settings.algo
+    info["hyperparams"] = {
+        k: repr(v) if not isinstance(v, (int, float, str, bool, type(None))) else v for k, v in settings.kwargs.items()
+    }
+    return model, info
+
+
+def check_cell_budget(experiment: Experiment, env: str, method: str) -> None:
+    """:raises ValueError: when the budget cannot hold one rollout and one full episode of this method."""
+    algo = "ppo" if method in ("ppo", "source") else "pcpo" if method == "pcpo" else "grpcpo"
+    check_budget(experiment.budget, method_settings(algo, env, experiment.overrides), what=f"the {method} cells")
+
+
+# ------------------------------------------------------------------------------------------ summaries
+def summarize_training(rows: list[tuple[int, float, float, int]], last: int = LAST_TRAIN_EPISODES) -> dict[str, float]:
+    """The last ``last`` training episodes (stochastic policy): mean reward, cost, length, violation shares."""
+    if not rows:
+        return {
+            "n_episodes": 0,
+            "mean_reward": math.nan,
+            "mean_cost": math.nan,
+            "mean_length": math.nan,
+            "violation_rate": math.nan,
+            "step_violation_rate": math.nan,
+        }
+    tail = np.asarray(rows[-last:], dtype=float)
+    costs, lengths = tail[:, 2], tail[:, 3]
+    return {
+        "n_episodes": int(len(rows)),
+        "mean_reward": float(tail[:, 1].mean()),
+        "mean_cost": float(costs.mean()),
+        "mean_length": float(lengths.mean()),
+        "violation_rate": float((costs > 0).mean()),
+        "step_violation_rate": float(costs.sum() / max(lengths.sum(), 1.0)),
+    }
+
+
+def _grpcpo_info(model: Any) -> dict[str, Any]:
+    constraint = model.constraint
+    risk_map = getattr(constraint, "risk_map", None)
+    delta_target = float(model.delta_target)
+    info: dict[str, Any] = {
+        "mu_ref": float(model.mu_ref),
+        "sigma_ref": float(model.sigma_ref),
+        "reference_costs": [float(c) for c in (model.reference_costs if model.reference_costs is not None else [])],
+        "reference_lengths": [
+            int(n) for n in (model.reference_lengths if getattr(model, "reference_lengths", None) is not None else [])
+        ],
+        "delta_target": delta_target,
+        "delta_final": float(getattr(constraint, "delta_t", math.nan)),
+    }
+    if risk_map is not None:
+        # The cost quantile that delta_target stands for, as GRPCPO's Phase 1 measured it (h_psi^-1, or
+        # the Gaussian map of the no-risk-network ablation).
+        info["reference_quantile_at_delta_target"] = float(risk_map.cost_quantile(delta_target))
+        info["cost_limit_at_delta_min"] = float(risk_map.cost_quantile(float(model.delta_min)))
+        info["cost_limit_at_delta_max"] = float(risk_map.cost_quantile(float(model.delta_max)))
+        info["cost_limit_final"] = (
+            float(risk_map.cost_quantile(info["delta_final"])) if math.isfinite(info["delta_final"]) else math.nan
+        )
+    if info["reference_costs"]:
+        info["reference_empirical_median"] = float(np.median(info["reference_costs"]))
+    return info
+
+
+# ------------------------------------------------------------------------------------------ runners
+def run_training_cell(experiment: Experiment, cell: str) -> None:
+    """Train one source or train/ cell, evaluate it, write its files (result.json last)."""
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import sync_envs_normalization
+
+    kind, env, method, seed = parse_cell(cell)
+    folder = cell_dir(experiment, cell)
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    model, info = build_model(experiment, env, "source" if kind == "source" else method, seed)
+    model.set_logger(configure(str(folder), ["csv"]))
+    vec_normalize = model.get_vec_normalize_env()
+    eval_env = make_eval_env(env, seed + 10_000, normalized=vec_normalize is not None)
+    recorder = TrainingEpisodeRecorder()
+    evaluator = CostEvalCallback(eval_env, experiment.eval_freq, experiment.eval_episodes)
+    model.learn(experiment.budget, callback=[recorder, evaluator])
+    train_seconds = time.time() - start
+    sync_envs_normalization(model.get_env(), eval_env)
+    from sb3_grcpo.evaluation import evaluate_with_cost
+
+    final = evaluate_with_cost(model, eval_env, n_eval_episodes=experiment.final_eval_episodes, deterministic=True)
+    evaluator.rows.append({"timesteps": int(model.num_timesteps), **{k: float(final[k]) for k in EVAL_COLUMNS[1:]}})
+
+    model.save(folder / "model.zip")
+    if vec_normalize is not None:
+        vec_normalize.save(str(folder / "vecnormalize.pkl"))
+    write_csv(folder / "eval.csv", pd.DataFrame(evaluator.rows, columns=list(EVAL_COLUMNS)))
+    write_csv(folder / "train_episodes.csv", pd.DataFrame(recorder.rows, columns=list(TRAIN_COLUMNS)))
+    result: dict[str, Any] = {
+        "cell": cell,
+        "kind": kind,
+        "env": env,
+        "method": method,
+        "seed": seed,
+        "budget": experiment.budget,
+        "timesteps": int(model.num_timesteps),
+        "train_seconds": train_seconds,
+        "seconds": time.time() - start,
+        "final_eval": final,
+        "train_last": summarize_training(recorder.rows),
+        **info,
+    }
+    if method.startswith("grpcpo"):
+        result["grpcpo"] = _grpcpo_info(model)
+    write_json(folder / RESULT_FILE, result)
+
+
+def run_zero_shot_cell(experiment: Experiment, cell: str) -> None:
+    """Evaluate the source unchanged on one body: deterministic (the paper's Table I) and stochastic
+    (what GRPCPO's Phase 1 and the training rollouts see)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_grcpo.common.source import resolve_source
+    from sb3_grcpo.evaluation import evaluate_with_cost
+
+    _, env, _, seed = parse_cell(cell)
+    start = time.time()
+    checkpoint = resolve_source(source_dir(experiment, robot_of(env)))
+    model = PPO.load(checkpoint.model_path, device="cpu")
+    result: dict[str, Any] = {
+        "cell": cell,
+        "kind": "zero-shot",
+        "env": env,
+        "method": "source",
+        "seed": seed,
+        "source": str(checkpoint.model_path),
+    }
+    for mode, deterministic in (("deterministic", True), ("stochastic", False)):
+        from stable_baselines3.common.env_util import make_vec_env
+
+        venv = make_vec_env(env, n_envs=1, seed=seed + 20_000)
+        if checkpoint.vec_normalize_path is not None:
+            venv = VecNormalize.load(str(checkpoint.vec_normalize_path), venv)
+            venv.training, venv.norm_reward = False, False
+        result[mode] = evaluate_with_cost(
+            model, venv, n_eval_episodes=experiment.final_eval_episodes, deterministic=deterministic
+        )
+    result["seconds"] = time.time() - start
+    write_json(cell_dir(experiment, cell) / RESULT_FILE, result)
+
+
+@contextmanager
+def claim_cell(folder: Path, done: Callable[[], bool], poll_seconds: float = LOCK_POLL_SECONDS) -> Iterator[bool]:
+    """Claim a cell folder for this process: yields False when the cell is (or, after waiting for the
+    live process that holds it, turned out) finished, True when this process must run it."""
+    if done():
+        yield False
+        return
+    lock = CellLock(folder)
+    while not lock.acquire():
+        if done():
+            yield False
+            return
+        time.sleep(poll_seconds)
+    try:
+        yield not done()
+    finally:
+        lock.release()
+
+
+def run_cell(experiment: Experiment, cell: str) -> None:
+    """Run one cell unless it is finished; wait for it when another live process holds it (two stages
+    sharing a cell, or Optuna's grid handing a running cell to a second worker at the end)."""
+    with claim_cell(cell_dir(experiment, cell), lambda: is_finished(experiment, cell)) as mine:
+        if not mine:
+            return
+        if cell.startswith("zero-shot/"):
+            run_zero_shot_cell(experiment, cell)
+        else:
+            run_training_cell(experiment, cell)
+
+
+def cell_finished(experiment: Experiment, cell: str) -> bool:
+    """Module-level form of :func:`is_finished` (picklable with ``functools.partial``)."""
+    return is_finished(experiment, cell)

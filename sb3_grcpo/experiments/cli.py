@@ -1,0 +1,318 @@
+"""``sb3-grcpo``: the paper's evaluation (section V) as resumable stages on an Optuna grid.
+
+Subcommands::
+
+    sb3-grcpo source     # PPO sources on {Robot}Tilt-v4 (ppo.yml)
+    sb3-grcpo zero-shot  # each source unchanged on every variant (Table I)
+    sb3-grcpo compare    # PPO / PCPO from scratch, GRPCPO from the source (Fig. 2, 3)
+    sb3-grcpo ablate     # the three ablations + PCPO at the reference quantile + the chain form (Fig. 4)
+    sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
+    sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
+
+Every stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
+workers on one study in ``--storage`` (default: a JournalFileStorage file in the results folder; an
+RDB URL lets workers on other machines join). Finished cells are kept on disk and skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from sb3_grcpo.experiments.cells import (
+    Experiment,
+    cell_finished,
+    check_cell_budget,
+    is_finished,
+    run_cell,
+    source_cell,
+    source_dir,
+    train_cell,
+    zero_shot_cell,
+)
+from sb3_grcpo.experiments.config import (
+    ABLATION_ARMS,
+    ABLATION_DEPENDENT_ARMS,
+    COMPARE_METHODS,
+    SOURCE_VARIANT,
+    VARIANTS,
+    check_methods,
+    check_robots,
+    check_seeds,
+    check_variants,
+    env_id,
+    parse_overrides,
+)
+from sb3_grcpo.experiments.grid import run_grid, storage_spec
+from sb3_grcpo.experiments.manifest import check_manifest
+
+#: The pipeline's defaults: measured to finish in about 15 min on 2 busy cores (see the README).
+PIPELINE_SOURCE_BUDGET = 150_000
+PIPELINE_BUDGET = 50_000
+
+
+def _common(
+    parser: argparse.ArgumentParser,
+    budget: int | None,
+    budget_help: str,
+    variants: tuple[str, ...] = VARIANTS,
+    workers: int = 1,
+    eval_freq: int = 10_000,
+    eval_episodes: int = 10,
+    final_eval_episodes: int = 50,
+    results_dir: str = "runs/evaluation",
+) -> None:
+    parser.add_argument("--budget", type=int, default=budget, help=budget_help)
+    parser.add_argument(
+        "--robots", nargs="+", default=["Hopper"], help="robots (Ant HalfCheetah Hopper Walker2d); default Hopper"
+    )
+    parser.add_argument(
+        "--variants", nargs="+", default=list(variants), help=f"target bodies (ShortLeg LongLeg); default {' '.join(variants)}"
+    )
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds; default 0 (the paper: 0 1 2 3 4)")
+    parser.add_argument("--results-dir", default=results_dir, help=f"cells and manifest live here; default {results_dir}")
+    parser.add_argument(
+        "--workers", type=int, default=workers, help=f"local Optuna worker processes on the stage's study; default {workers}"
+    )
+    parser.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage: an RDB URL, or a journal file path (default <results-dir>/optuna.journal)",
+    )
+    parser.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="[ALGO:]KEY=VALUE",
+        help="hyperparameter on top of hyperparams/*.yml, e.g. n_steps=256 or ppo:batch_size=32 (repeatable)",
+    )
+    parser.add_argument(
+        "--eval-freq", type=int, default=eval_freq, help=f"steps between deterministic evaluations; default {eval_freq}"
+    )
+    parser.add_argument(
+        "--eval-episodes", type=int, default=eval_episodes, help=f"episodes per periodic evaluation; default {eval_episodes}"
+    )
+    parser.add_argument(
+        "--final-eval-episodes",
+        type=int,
+        default=final_eval_episodes,
+        help=f"episodes of the final / zero-shot evaluation; default {final_eval_episodes} (the paper: 50)",
+    )
+    parser.add_argument(
+        "--source-seed", type=int, default=0, help="the source seed the transfer methods start from; default 0"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-grcpo", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("source", help="train PPO sources on {Robot}Tilt-v4")
+    _common(p, 1_000_000, "steps per source; default 1000000 (the paper)")
+
+    p = sub.add_parser("zero-shot", help="evaluate each source unchanged on every variant (Table I)")
+    _common(p, None, "unused (zero-shot trains nothing)")
+
+    p = sub.add_parser("compare", help="PPO / PCPO from scratch and GRPCPO from the source, per variant and seed")
+    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)")
+    p.add_argument("--methods", nargs="+", default=list(COMPARE_METHODS), help=f"default {' '.join(COMPARE_METHODS)}")
+
+    p = sub.add_parser("ablate", help="ablations on one variant (default HopperLongLeg-v4)")
+    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=("LongLeg",))
+    p.add_argument("--arms", nargs="+", default=list(ABLATION_ARMS), help=f"default {' '.join(ABLATION_ARMS)}")
+
+    p = sub.add_parser("report", help="tables, PNG learning curves and a markdown report from the finished cells")
+    _common(p, None, "unused (the report reads what finished)")
+    p.add_argument("--out", default=None, help="where the report goes; default <results-dir>/report")
+
+    p = sub.add_parser("pipeline", help="source -> zero-shot -> compare -> report at a small budget")
+    _common(
+        p,
+        PIPELINE_BUDGET,
+        f"steps per compare cell; default {PIPELINE_BUDGET}",
+        workers=2,
+        eval_episodes=3,
+        final_eval_episodes=20,
+        results_dir="runs/pipeline",
+    )
+    p.add_argument(
+        "--source-budget",
+        type=int,
+        default=PIPELINE_SOURCE_BUDGET,
+        help=f"steps of the source; default {PIPELINE_SOURCE_BUDGET}",
+    )
+    p.add_argument("--out", default=None, help="where the report goes; default <results-dir>/report")
+    return parser
+
+
+def _experiment(args: argparse.Namespace, budget: int | None) -> Experiment:
+    for name in ("eval_freq", "eval_episodes", "final_eval_episodes"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}.")
+    if budget is not None and budget < 1:
+        raise ValueError(f"--budget must be a positive number of steps, got {budget}.")
+    return Experiment(
+        results_dir=str(Path(args.results_dir)),
+        budget=int(budget or 0),
+        overrides=parse_overrides(args.override),
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        final_eval_episodes=args.final_eval_episodes,
+        source_seed=args.source_seed,
+    )
+
+
+def _run_seeded_stage(stage: str, experiment: Experiment, cells: list[str], args: argparse.Namespace) -> None:
+    """Run a training stage one seed at a time (one study each), so that a stage stopped early has
+    every method of the first seeds rather than a random subset of cells."""
+    seeds = list(dict.fromkeys(c.rsplit("/", 1)[1] for c in cells))
+    for seed in seeds:
+        _run_stage(f"{stage}-{seed}", experiment, [c for c in cells if c.endswith(f"/{seed}")], args)
+
+
+def _run_stage(stage: str, experiment: Experiment, cells: list[str], args: argparse.Namespace) -> None:
+    done = [c for c in cells if is_finished(experiment, c)]
+    print(
+        f"[{stage}] {len(cells)} cells, {len(done)} finished (skipped), {len(cells) - len(done)} to run, "
+        f"workers={args.workers}",
+        flush=True,
+    )
+    start = time.time()
+    run_grid(
+        stage,
+        cells,
+        storage_spec(args.storage, experiment.root),
+        functools.partial(run_cell, experiment),
+        functools.partial(cell_finished, experiment),
+        workers=args.workers,
+    )
+    missing = [c for c in cells if not is_finished(experiment, c)]
+    if missing:
+        raise RuntimeError(f"[{stage}] cells without a result after the run: {missing}; rerun the command to resume them.")
+    print(f"[{stage}] done in {time.time() - start:.0f} s", flush=True)
+
+
+def cmd_source(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+    robots, seeds = check_robots(args.robots), check_seeds(args.seeds)
+    experiment = experiment or _experiment(args, args.budget)
+    for robot in robots:
+        check_cell_budget(experiment, env_id(robot, SOURCE_VARIANT), "source")
+    check_manifest(experiment, "source")
+    cells = [source_cell(robot, seed) for robot in robots for seed in seeds]
+    _run_stage("source", experiment, cells, args)
+    return cells
+
+
+def cmd_zero_shot(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+    robots, variants = check_robots(args.robots), check_variants(args.variants)
+    experiment = experiment or _experiment(args, None)
+    check_manifest(experiment, None)
+    for robot in robots:
+        source_dir(experiment, robot)
+    cells = [zero_shot_cell(env_id(robot, v), experiment.source_seed) for robot in robots for v in [SOURCE_VARIANT, *variants]]
+    _run_stage("zero-shot", experiment, cells, args)
+    return cells
+
+
+def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list[str]) -> tuple[list[str], list[str]]:
+    robots, variants, seeds = check_robots(args.robots), check_variants(args.variants), check_seeds(args.seeds)
+    envs = [env_id(robot, v) for robot in robots for v in variants]
+    for env in envs:
+        for method in methods:
+            check_cell_budget(experiment, env, method)
+    if any(m != "ppo" and m != "pcpo" for m in methods):
+        for robot in robots:
+            source_dir(experiment, robot)
+    check_manifest(experiment, "train")
+    return envs, [train_cell(env, m, s) for env in envs for m in methods for s in seeds]
+
+
+def cmd_compare(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+    methods = check_methods(args.methods, COMPARE_METHODS)
+    experiment = experiment or _experiment(args, args.budget)
+    _, cells = _train_cells(args, experiment, methods)
+    _run_seeded_stage("compare", experiment, cells, args)
+    return cells
+
+
+def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+    arms = check_methods(args.arms, tuple(ABLATION_ARMS), what="ablation arm")
+    experiment = experiment or _experiment(args, args.budget)
+    # A dependent arm (PCPO at the reference quantile) needs its GRPCPO cell: that arm runs in a second stage.
+    needed = [ABLATION_DEPENDENT_ARMS[a] for a in arms if a in ABLATION_DEPENDENT_ARMS]
+    first = list(dict.fromkeys([a for a in arms if a not in ABLATION_DEPENDENT_ARMS] + needed))
+    second = [a for a in arms if a in ABLATION_DEPENDENT_ARMS]
+    _, cells = _train_cells(args, experiment, first + second)
+    first_cells = [c for c in cells if c.split("/")[2] in first]
+    second_cells = [c for c in cells if c.split("/")[2] in second]
+    for seed in list(dict.fromkeys(c.rsplit("/", 1)[1] for c in cells)):
+        _run_stage(f"ablate-{seed}", experiment, [c for c in first_cells if c.endswith(f"/{seed}")], args)
+        dependent = [c for c in second_cells if c.endswith(f"/{seed}")]
+        if dependent:
+            _run_stage(f"ablate-dependent-{seed}", experiment, dependent, args)
+    return cells
+
+
+def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -> Path:
+    from sb3_grcpo.experiments.report import write_report
+
+    experiment = experiment or _experiment(args, None)
+    out = Path(args.out) if args.out else experiment.root / "report"
+    path = write_report(experiment.root, out)
+    print(f"[report] {path}")
+    return path
+
+
+def cmd_pipeline(args: argparse.Namespace) -> Path:
+    if args.source_budget is None or args.budget is None:
+        raise ValueError("pipeline needs --budget and --source-budget.")
+    source_experiment = _experiment(args, args.source_budget)
+    cmd_source(args, source_experiment)
+    cmd_zero_shot(args, _experiment(args, None))
+    train_experiment = _experiment(args, args.budget)
+    args.methods = list(COMPARE_METHODS)
+    cmd_compare(args, train_experiment)
+    path = cmd_report(args)
+    tables = path.parent / "compare_table.md"
+    if tables.is_file():
+        print(tables.read_text())
+    return path
+
+
+def quiet_warnings() -> None:
+    """Hide Gymnasium's "v4 is out of date" notice: v4 is the paper's version, chosen on purpose."""
+    import warnings
+
+    warnings.filterwarnings("ignore", message=".*is out of date.*")
+
+
+COMMANDS = {
+    "source": cmd_source,
+    "zero-shot": cmd_zero_shot,
+    "compare": cmd_compare,
+    "ablate": cmd_ablate,
+    "report": cmd_report,
+    "pipeline": cmd_pipeline,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    quiet_warnings()
+    args = build_parser().parse_args(argv)
+    try:
+        COMMANDS[args.command](args)
+    except (ValueError, TypeError, FileNotFoundError) as error:
+        print(f"sb3-grcpo {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

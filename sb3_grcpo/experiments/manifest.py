@@ -1,0 +1,89 @@
+"""The results folder's manifest: what makes two runs' cells comparable, checked before any work.
+
+``manifest.json`` records the package version and the settings every cell depends on (env
+version, hyperparameter overrides, evaluation protocol, source seed, and each stage group's
+budget). A command whose settings differ from the folder's is refused, naming the difference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from sb3_grcpo.experiments.cells import Experiment, write_json
+from sb3_grcpo.experiments.config import ENV_VERSION
+from sb3_grcpo.version import __version__
+
+MANIFEST_FILE = "manifest.json"
+#: Budget groups: the source cells, and the training cells that compare and ablate share.
+BUDGET_GROUPS = ("source", "train")
+
+
+def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
+    """The settings a results folder's cells share (everything but the budgets)."""
+    return {
+        "package": "sb3-grcpo",
+        "version": __version__,
+        "env_version": ENV_VERSION,
+        "overrides": {
+            algo: {k: repr(v) for k, v in sorted(kv.items())} for algo, kv in sorted(experiment.overrides.items()) if kv
+        },
+        "eval_freq": experiment.eval_freq,
+        "eval_episodes": experiment.eval_episodes,
+        "final_eval_episodes": experiment.final_eval_episodes,
+        "source_seed": experiment.source_seed,
+    }
+
+
+def read_manifest(results_dir: Path) -> dict[str, Any] | None:
+    path = results_dir / MANIFEST_FILE
+    if not path.is_file():
+        return None
+    with path.open() as handle:
+        return json.load(handle)
+
+
+def check_manifest(experiment: Experiment, budget_group: str | None, write: bool = True) -> dict[str, Any]:
+    """Check ``experiment`` against the folder's manifest (creating or extending it when ``write``).
+
+    :param experiment: the command's settings
+    :param budget_group: "source" or "train" for a command that trains with ``experiment.budget``; None otherwise
+    :param write: record the settings (the first command in a folder, or a new budget group)
+    :return: the manifest
+    :raises ValueError: when the folder was made with other settings
+    """
+    root = experiment.root
+    wanted = compatibility_settings(experiment)
+    manifest = read_manifest(root)
+    if manifest is None:
+        if any(root.glob("*/*/*/seed*/result.json")):
+            raise ValueError(
+                f"The results folder {root} holds cells but no {MANIFEST_FILE}: they come from another tool or version and "
+                "cannot be checked for compatibility. Use a new --results-dir."
+            )
+        manifest = {**wanted, "budgets": {}}
+    else:
+        differences = [
+            f"{key}: folder has {manifest.get(key)!r}, this command {value!r}"
+            for key, value in wanted.items()
+            if manifest.get(key) != value
+        ]
+        if differences:
+            raise ValueError(
+                f"The results folder {root} holds cells of an incompatible run ({'; '.join(differences)}). "
+                "Use a new --results-dir, or repeat the folder's settings (see its manifest.json)."
+            )
+    budgets = manifest.setdefault("budgets", {})
+    if budget_group is not None:
+        recorded = budgets.get(budget_group)
+        if recorded is not None and recorded != experiment.budget:
+            raise ValueError(
+                f"The results folder {root} holds {budget_group} cells trained with --budget {recorded}, "
+                f"not {experiment.budget}: rerun with --budget {recorded} to resume, or use a new --results-dir."
+            )
+        budgets[budget_group] = experiment.budget
+    if write:
+        root.mkdir(parents=True, exist_ok=True)
+        write_json(root / MANIFEST_FILE, manifest)
+    return manifest

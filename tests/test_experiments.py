@@ -1,0 +1,264 @@
+"""The evaluation CLI (sb3_grcpo.experiments): every subcommand end to end on a tiny budget, resuming,
+the Optuna grid engine, the report's tables, and bad input.
+
+One module-scoped results folder is built once (pipeline: source -> zero-shot -> compare -> report,
+then ablate) on Hopper-LongLeg with 1000-step cells, n_steps 256 and 2-episode evaluations.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_grcpo.experiments.cells import Experiment, claim_cell, is_finished, train_cell
+from sb3_grcpo.experiments.cli import main
+from sb3_grcpo.experiments.config import method_settings, parse_overrides, safe_eval_kwargs
+from sb3_grcpo.experiments.grid import make_storage, run_worker, study_name
+from sb3_grcpo.experiments.report import format_mean_std
+
+BUDGET = 1000
+TINY = [
+    "--robots", "Hopper", "--variants", "LongLeg", "--seeds", "0",
+    "--override", "n_steps=256", "--override", "grpcpo:n_reference_episodes=3",
+    "--eval-freq", "500", "--eval-episodes", "1", "--final-eval-episodes", "2", "--workers", "1",
+]  # fmt: skip
+ENV = "HopperLongLeg-v4"
+
+
+def run_cli(*argv: str) -> int:
+    return main(list(argv))
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evaluation")
+    out = root / "report"
+    args = [*TINY, "--results-dir", str(root)]
+    assert run_cli("pipeline", "--budget", str(BUDGET), "--source-budget", str(BUDGET), "--out", str(out), *args) == 0
+    assert run_cli("ablate", "--budget", str(BUDGET), "--arms", "grpcpo_random_init", "pcpo_source_quantile", *args) == 0
+    assert run_cli("report", "--out", str(out), *args) == 0
+    return root, out, args
+
+
+def test_every_stage_writes_its_cells(results):
+    root, out, _ = results
+    source = root / "source/HopperTilt-v4/ppo/seed0"
+    for name in ("model.zip", "vecnormalize.pkl", "eval.csv", "train_episodes.csv", "progress.csv", "result.json"):
+        assert (source / name).is_file(), name
+    for body in ("HopperTilt-v4", ENV):
+        zero = json.loads((root / f"zero-shot/{body}/source/seed0/result.json").read_text())
+        assert len(zero["deterministic"]["episode_costs"]) == 2 and len(zero["stochastic"]["episode_costs"]) == 2
+    experiment = Experiment(str(root))
+    for method in ("ppo", "pcpo", "grpcpo", "grpcpo_random_init", "pcpo_source_quantile"):
+        assert is_finished(experiment, train_cell(ENV, method, 0)), method
+        assert (root / train_cell(ENV, method, 0) / "model.zip").is_file()
+    for name in (
+        "report.md",
+        "cells.csv",
+        "compare_table.csv",
+        "zero_shot_table.csv",
+        "ablation_table.csv",
+        "fig2_reward.png",
+        "fig3_cost.png",
+        "fig4_ablation.png",
+    ):
+        assert (out / name).is_file(), name
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert manifest["budgets"] == {"source": BUDGET, "train": BUDGET}
+
+
+def test_curves_record_the_budget_and_every_training_episode(results):
+    root, _, _ = results
+    folder = root / train_cell(ENV, "grpcpo", 0)
+    result = json.loads((folder / "result.json").read_text())
+    steps = result["timesteps"]
+    assert BUDGET <= steps < BUDGET + 256  # SB3 finishes the last rollout of n_steps
+    evals = pd.read_csv(folder / "eval.csv")
+    assert evals["timesteps"].iloc[0] == 0 and evals["timesteps"].iloc[-1] == steps
+    assert evals["timesteps"].is_monotonic_increasing and len(evals) >= 3  # step 0, every 500 steps, the final one
+    episodes = pd.read_csv(folder / "train_episodes.csv")
+    # each episode's cost counts tilted steps: an integer between 0 and its length; they end within the budget
+    assert ((episodes["cost"] >= 0) & (episodes["cost"] <= episodes["length"])).all()
+    assert np.allclose(episodes["cost"], episodes["cost"].round())
+    assert episodes["length"].sum() <= steps and episodes["timesteps"].is_monotonic_increasing
+    tail = episodes.tail(20)
+    assert result["train_last"]["mean_cost"] == pytest.approx(tail["cost"].mean())
+    assert result["train_last"]["step_violation_rate"] == pytest.approx(tail["cost"].sum() / tail["length"].sum())
+
+
+def test_pcpo_at_the_reference_quantile_takes_the_grpcpo_cells_limit(results):
+    root, _, _ = results
+    grpcpo = json.loads((root / train_cell(ENV, "grpcpo", 0) / "result.json").read_text())
+    pcpo = json.loads((root / train_cell(ENV, "pcpo_source_quantile", 0) / "result.json").read_text())
+    quantile = grpcpo["grpcpo"]["reference_quantile_at_delta_target"]
+    costs = grpcpo["grpcpo"]["reference_costs"]
+    assert len(costs) == 3 and min(costs) - 1e-6 <= quantile <= max(costs) + 1e-6
+    assert pcpo["cost_limit"] == pytest.approx(quantile)
+
+
+def test_report_tables_match_their_csv(results):
+    _, out, _ = results
+    cells = pd.read_csv(out / "cells.csv")
+    table = pd.read_csv(out / "compare_table.csv")
+    lines = [line for line in (out / "compare_table.md").read_text().splitlines() if line.startswith("| HopperLongLeg")]
+    header = (out / "compare_table.md").read_text().splitlines()[0].strip("| ").split(" | ")
+    assert len(lines) == len(table) == 3
+    for line, (_, row) in zip(lines, table.iterrows(), strict=True):
+        values = dict(zip(header, line.strip("| ").split(" | "), strict=True))
+        assert values["method"] == row["method"]
+        # the CSV holds the seed statistics of cells.csv, the markdown formats exactly those numbers
+        cell = cells[(cells["env"] == row["env"]) & (cells["method"] == row["method"])]
+        assert row["eval_cost_mean"] == pytest.approx(cell["eval_cost"].mean())
+        assert values["eval cost"] == format_mean_std(row["eval_cost_mean"], row["eval_cost_std"], int(row["n_seeds"]), 2)
+        assert values["train step violation rate"] == format_mean_std(
+            row["train_step_violation_rate_mean"], row["train_step_violation_rate_std"], 1, 3
+        )
+        assert values["eval reward"] == f"{row['eval_reward_mean']:.1f}"
+    result = json.loads(
+        (
+            Path(cells.loc[cells["method"] == "ppo", "cell"].map(lambda c: str(out.parent / c)).iloc[0]) / "result.json"
+        ).read_text()
+    )
+    assert cells.loc[cells["method"] == "ppo", "eval_reward"].iloc[0] == pytest.approx(result["final_eval"]["mean_reward"])
+    report = (out / "report.md").read_text()
+    assert "80.52" in report and "999.56" in report  # the paper's Table I beside ours
+    assert format_mean_std(2.0, 0.5, 3, 2) == "2.00 ± 0.50" and format_mean_std(2.0, 0.0, 1, 1) == "2.0"
+
+
+def test_rerun_skips_finished_cells(results, capsys):
+    root, out, args = results
+    stamp = (root / train_cell(ENV, "grpcpo", 0) / "result.json").stat().st_mtime_ns
+    start = time.perf_counter()
+    for command in (["source", "--budget", str(BUDGET)], ["zero-shot"], ["compare", "--budget", str(BUDGET)]):
+        assert run_cli(*command, *args) == 0
+    assert run_cli("ablate", "--budget", str(BUDGET), "--arms", "grpcpo_random_init", "pcpo_source_quantile", *args) == 0
+    assert time.perf_counter() - start < 30.0
+    printed = capsys.readouterr().out
+    assert "0 to run" in printed and "1 to run" not in printed
+    assert (root / train_cell(ENV, "grpcpo", 0) / "result.json").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["compare", "--robots", "Robot"], "Unknown robot 'Robot'"),
+        (["compare", "--variants", "Tilted"], "Unknown variant 'Tilted'"),
+        (["compare", "--methods", "sac"], "Unknown method 'sac'"),
+        (["ablate", "--arms", "no_such_arm"], "Unknown ablation arm"),
+        (["compare", "--budget", "500", "--override", "n_steps=256"], "--budget 500 is too small"),
+        (["source", "--budget", "1500"], "n_steps * n_envs = 2048"),
+        (["compare", "--budget", "1000", "--override", "n_steps=256"], "sb3-grcpo source"),
+        (["source", "--override", "no_such_key=1"], "no algorithm"),
+    ],
+)
+def test_bad_input_is_refused_before_training(tmp_path, capsys, argv, message):
+    assert run_cli(*argv, "--results-dir", str(tmp_path)) == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.glob("*/*/*/seed*/result.json"))
+
+
+def test_incompatible_results_folder_is_refused(results, capsys):
+    root, _, args = results
+    assert run_cli("compare", "--budget", str(2 * BUDGET), *args) == 2
+    assert "trained with --budget 1000" in capsys.readouterr().err
+    changed = [a if a != "500" else "700" for a in args]  # another --eval-freq
+    assert run_cli("zero-shot", *changed) == 2
+    assert "incompatible run" in capsys.readouterr().err
+
+
+def test_a_folder_with_cells_but_no_manifest_is_refused(tmp_path, capsys):
+    foreign = tmp_path / "source/HopperTilt-v4/ppo/seed0"
+    foreign.mkdir(parents=True)
+    (foreign / "result.json").write_text("{}")
+    assert run_cli("source", "--budget", "4096", "--results-dir", str(tmp_path)) == 2
+    assert "no manifest.json" in capsys.readouterr().err
+
+
+def test_hyperparameters_come_from_the_zoo_files():
+    settings = method_settings("ppo", ENV, parse_overrides(["ppo:batch_size=32"]))
+    assert settings.kwargs["policy_kwargs"] == {"net_arch": {"pi": [256, 256], "vf": [256, 256]}}
+    assert settings.kwargs["gae_lambda"] == 0.97 and settings.kwargs["batch_size"] == 32
+    assert settings.normalize == {} and "n_timesteps" not in settings.kwargs and "monitor_kwargs" not in settings.kwargs
+    grpcpo = method_settings("grpcpo", ENV)
+    assert grpcpo.kwargs["delta_target"] == 0.5 and "source" not in grpcpo.kwargs
+    import torch.nn as nn
+
+    assert safe_eval_kwargs("dict(activation_fn=nn.ReLU, log_std_init=-2)") == {"activation_fn": nn.ReLU, "log_std_init": -2}
+    with pytest.raises(ValueError, match="only literals"):
+        safe_eval_kwargs("__import__('os').system('true')")
+
+
+class _Cells:
+    """Cells for the grid engine alone: running one writes a marker (logged with the thread that ran it)."""
+
+    def __init__(self, root: Path, sleep: float = 0.0, fail: str | None = None) -> None:
+        self.root, self.sleep, self.fail, self.log = root, sleep, fail, []
+
+    def finished(self, cell: str) -> bool:
+        return (self.root / f"{cell}.done").is_file()
+
+    def run(self, cell: str) -> None:
+        # the same claim as run_cell: a cell another live worker holds is waited for, not run twice
+        with claim_cell(self.root / cell, lambda: self.finished(cell), poll_seconds=0.05) as mine:
+            if not mine:
+                return
+            self.log.append((cell, threading.get_ident()))
+            time.sleep(self.sleep)
+            if cell == self.fail:
+                raise RuntimeError("boom")
+            (self.root / f"{cell}.done").write_text("ok")
+
+
+def _worker(cells: _Cells, cell_ids: list[str]) -> None:
+    run_worker("test", cell_ids, str(cells.root / "optuna.journal"), cells.run, cells.finished)
+
+
+def test_grid_workers_share_the_cells(tmp_path):
+    cells, ids = _Cells(tmp_path, sleep=0.3), [f"c{i}" for i in range(6)]
+    threads = [threading.Thread(target=_worker, args=(cells, ids)) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=120)
+    ran = [cell for cell, _ in cells.log]
+    assert sorted(ran) == ids  # every cell exactly once
+    assert len({worker for _, worker in cells.log}) == 2  # and both workers took cells
+
+
+def test_grid_resumes_a_killed_worker_and_a_failed_cell(tmp_path):
+    import optuna
+
+    ids = ["c0", "c1", "c2"]
+    # what a worker killed mid-cell leaves: a RUNNING trial (owned by a pid that is gone) and the cell's lock
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    storage = make_storage(str(tmp_path / "optuna.journal"))
+    study = optuna.create_study(
+        study_name=study_name("test", ids), storage=storage, sampler=optuna.samplers.GridSampler({"cell": ids}, seed=0)
+    )
+    trial = study.ask()
+    trial.set_user_attr("owner", f"{socket.gethostname()}:{dead.pid}")
+    killed = trial.suggest_categorical("cell", ids)
+    (tmp_path / killed).mkdir()
+    (tmp_path / killed / ".lock").write_text(f"{socket.gethostname()}:{dead.pid}")
+    cells = _Cells(tmp_path)
+    _worker(cells, ids)
+    assert sorted(cell for cell, _ in cells.log) == ids and all(cells.finished(c) for c in ids)
+    # a cell that raised fails its worker; the next invocation runs it again (and only it)
+    failed_root = tmp_path / "failed"
+    failed_root.mkdir()
+    with pytest.raises(RuntimeError, match="boom"):
+        _worker(_Cells(failed_root, fail="c0"), ids)
+    again = _Cells(failed_root)
+    _worker(again, ids)
+    assert all(again.finished(c) for c in ids) and "c0" in [cell for cell, _ in again.log]
+    assert len(again.log) == len(set(again.log))
