@@ -262,3 +262,12 @@ def test_grid_resumes_a_killed_worker_and_a_failed_cell(tmp_path):
     _worker(again, ids)
     assert all(again.finished(c) for c in ids) and "c0" in [cell for cell, _ in again.log]
     assert len(again.log) == len(set(again.log))
+
+
+def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
+    from sb3_grcpo.experiments.report import ablation_cells
+
+    rows = [("grpcpo", 0), ("grpcpo", 1), ("grpcpo_no_risk_net", 0), ("ppo", 0)]
+    cells = pd.DataFrame([{"kind": "train", "env": ENV, "method": m, "seed": s} for m, s in rows])
+    kept = ablation_cells(cells)
+    assert sorted(zip(kept["method"], kept["seed"], strict=True)) == [("grpcpo", 0), ("grpcpo_no_risk_net", 0)]

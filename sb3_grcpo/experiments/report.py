@@ -228,6 +228,26 @@ def training_table(cells: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
     return table.reset_index(drop=True)
 
 
+def ablation_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The training cells of the ablation: the (env, seed) pairs where some arm beyond the full method
+    finished, each with its full-method cell, so every row of the table rests on the same seeds' runs."""
+    train = cells[cells["kind"] == "train"] if not cells.empty else cells
+    if train.empty:
+        return train
+    arms = train[train["method"].isin([a for a in ABLATION_ARMS if a != "grpcpo"])]
+    pairs = set(zip(arms["env"], arms["seed"], strict=True))
+    keep = np.array([(env, seed) in pairs for env, seed in zip(train["env"], train["seed"], strict=True)], dtype=bool)
+    return train[keep & train["method"].isin(list(ABLATION_ARMS))]
+
+
+def _same_runs(frame: pd.DataFrame, runs: set[tuple[str, str, int]]) -> pd.DataFrame:
+    """The rows of a curve table that belong to the given (env, method, seed) runs."""
+    if frame.empty:
+        return frame
+    keep = np.array([key in runs for key in zip(frame["env"], frame["method"], frame["seed"], strict=True)], dtype=bool)
+    return frame[keep]
+
+
 # ------------------------------------------------------------------------------------------ curves
 def eval_curve(evals: pd.DataFrame, column: str) -> pd.DataFrame:
     """Mean/std over seeds of an evaluation column per (env, method, timesteps)."""
@@ -418,11 +438,11 @@ def write_report(root: Path, out: Path) -> Path:
     zero = zero_shot_table(cells)
     compare = training_table(cells, list(COMPARE_METHODS))
     ablation_methods = list(ABLATION_ARMS)
-    ablation = training_table(cells, ablation_methods)
-    # The ablation table holds the envs where some ablation arm (beyond the full method) finished.
-    if not ablation.empty:
-        ablation_envs = ablation.loc[ablation["method"] != "grpcpo", "env"].unique()
-        ablation = ablation[ablation["env"].isin(ablation_envs)].reset_index(drop=True)
+    ablation_subset = ablation_cells(cells)
+    ablation = training_table(ablation_subset, ablation_methods)
+    ablation_runs = set(
+        zip(ablation_subset.get("env", []), ablation_subset.get("method", []), ablation_subset.get("seed", []), strict=True)
+    )
 
     sections: list[str] = []
     sources = cells[cells["kind"] == "source"]
@@ -550,8 +570,8 @@ def write_report(root: Path, out: Path) -> Path:
                     ("eval", "step_violation_rate", "step violation share (eval)"),
                     ("train", "step_violation_rate", "step violation share (training)"),
                 ],
-                evals_t,
-                trains_t,
+                _same_runs(evals_t, ablation_runs),
+                _same_runs(trains_t, ablation_runs),
                 bin_width,
                 "Fig. 4 counterpart: ablations",
             )
