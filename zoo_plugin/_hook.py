@@ -36,10 +36,14 @@ class _RegisterAfterExec(importlib.abc.Loader):
 
     def exec_module(self, module: types.ModuleType) -> None:
         self.loader.exec_module(module)
-        # From here on rl_zoo3 looks exactly as if it had been imported without the hook.
+        # From here on the package looks exactly as if it had been imported without the hook.
         module.__loader__ = self.loader
         if module.__spec__ is not None:
             module.__spec__.loader = self.loader
+        self.after_import()
+
+    def after_import(self) -> None:
+        """Register pcpo/grpcpo into the freshly imported rl_zoo3."""
         try:
             import zoo_plugin
 
@@ -72,11 +76,7 @@ class RLZooImportHook(importlib.abc.MetaPathFinder):
 class _RegisterEnvsAfterExec(_RegisterAfterExec):
     """Wraps gymnasium's loader: execute the package, restore the loader, then register our env ids."""
 
-    def exec_module(self, module: types.ModuleType) -> None:
-        self.loader.exec_module(module)
-        module.__loader__ = self.loader
-        if module.__spec__ is not None:
-            module.__spec__.loader = self.loader
+    def after_import(self) -> None:
         try:
             import sb3_grcpo  # noqa: F401  (its import registers the ids; no torch, no MuJoCo)
         except Exception as error:
