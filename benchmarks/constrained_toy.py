@@ -11,35 +11,17 @@ import csv
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch as th
 from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from toy_envs import ConstrainedBanditEnv  # noqa: E402
+from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs  # noqa: E402
 
 from sb3_grcpo import PCPO  # noqa: E402
 
 COST_LIMIT = 4.0
 KWARGS = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5))
-
-
-def stochastic_episodes(model, seed: int, n_steps: int = 1000) -> tuple[float, float]:
-    env = make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=seed)
-    obs = env.reset()
-    cost, reward = np.zeros(4), np.zeros(4)
-    costs, rewards = [], []
-    for _ in range(n_steps):
-        action, _ = model.predict(obs, deterministic=False)
-        obs, rew, dones, infos = env.step(action)
-        cost += [info["cost"] for info in infos]
-        reward += rew
-        for idx in np.flatnonzero(dones):
-            costs.append(cost[idx])
-            rewards.append(reward[idx])
-            cost[idx] = reward[idx] = 0.0
-    return float(np.mean(costs)), float(np.mean(rewards))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,7 +40,9 @@ def main(argv: list[str] | None = None) -> int:
         ):
             model = cls("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=seed), seed=seed, **KWARGS, **extra)
             model.learn(args.steps)
-            cost, reward = stochastic_episodes(model, seed=100 + seed)
+            cost, reward = stochastic_episode_costs(
+                model, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=100 + seed), n_steps=1000
+            )
             std = th.exp(model.policy.log_std).mean().item()
             rows.append(
                 dict(

@@ -8,7 +8,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ConstrainedBanditEnv
+from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs
 
 import sb3_grcpo  # noqa: F401
 from sb3_grcpo import GRPCPO
@@ -138,8 +138,6 @@ def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
     model.learn(6000)
     ppo = PPO.load(path, env=make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), n_steps=100, batch_size=100, gamma=0.95)
     ppo.learn(6000)
-    from test_pcpo import stochastic_episode_costs
-
     grpcpo_cost, grpcpo_reward = stochastic_episode_costs(model, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
     ppo_cost, _ = stochastic_episode_costs(ppo, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
     grpcpo_percentile = model.risk_network.risk_percentile(grpcpo_cost)

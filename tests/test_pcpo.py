@@ -5,7 +5,7 @@ from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ConstrainedBanditEnv
+from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs
 
 from sb3_grcpo import PCPO
 from sb3_grcpo.common.buffers import CostRolloutBuffer, compute_gae
@@ -33,22 +33,6 @@ def reference_gae(signal, values, episode_starts, last_values, dones, gamma, lam
                 weight *= gamma * lam
             advantages[t, env] = total
     return advantages
-
-
-def stochastic_episode_costs(model, env, n_steps=500):
-    obs = env.reset()
-    cost, reward = np.zeros(env.num_envs), np.zeros(env.num_envs)
-    costs, rewards = [], []
-    for _ in range(n_steps):
-        action, _ = model.predict(obs, deterministic=False)
-        obs, rew, dones, infos = env.step(action)
-        cost += [info["cost"] for info in infos]
-        reward += rew
-        for idx in np.flatnonzero(dones):
-            costs.append(cost[idx])
-            rewards.append(reward[idx])
-            cost[idx] = reward[idx] = 0.0
-    return float(np.mean(costs)), float(np.mean(rewards))
 
 
 def make_env(n_envs=4, seed=0, **kwargs):

@@ -40,3 +40,20 @@ class ConstrainedBanditEnv(gym.Env):
         if self.report_cost:
             info["cost"] = float("nan") if self.nan_cost else float(a > self.cost_threshold)
         return self._obs(), a, False, self._t >= self.horizon, info
+
+
+def stochastic_episode_costs(model, env, n_steps: int = 500) -> tuple[float, float]:
+    """Mean episode cost and reward of ``model``'s stochastic policy over the episodes that end in ``n_steps`` steps."""
+    obs = env.reset()
+    cost, reward = np.zeros(env.num_envs), np.zeros(env.num_envs)
+    costs, rewards = [], []
+    for _ in range(n_steps):
+        action, _ = model.predict(obs, deterministic=False)
+        obs, rew, dones, infos = env.step(action)
+        cost += [info["cost"] for info in infos]
+        reward += rew
+        for idx in np.flatnonzero(dones):
+            costs.append(cost[idx])
+            rewards.append(reward[idx])
+            cost[idx] = reward[idx] = 0.0
+    return float(np.mean(costs)), float(np.mean(rewards))
