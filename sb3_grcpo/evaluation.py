@@ -15,8 +15,14 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor, VecNormalize, is_vecenv_wrapped
-from stable_baselines3.common.vec_env import unwrap_vec_wrapper
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecEnv,
+    VecMonitor,
+    VecNormalize,
+    is_vecenv_wrapped,
+    unwrap_vec_wrapper,
+)
 
 
 class _CostRecorder:
@@ -133,9 +139,7 @@ def _is_monitor_wrapped(env: gym.Env) -> bool:
     return False
 
 
-def summarize_episodes(
-    episode_rewards: list[float], episode_costs: list[float], episode_lengths: list[int]
-) -> dict[str, Any]:
+def summarize_episodes(episode_rewards: list[float], episode_costs: list[float], episode_lengths: list[int]) -> dict[str, Any]:
     """Statistics of evaluated episodes (see :func:`evaluate_with_cost`).
 
     :param episode_rewards: return of each episode

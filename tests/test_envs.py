@@ -18,8 +18,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_grcpo  # noqa: F401  (registers the ids)
-from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS, TiltCost, env_id, make_morphology_env, register_envs
-from sb3_grcpo.envs import morphology
+from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS, TiltCost, env_id, make_morphology_env, morphology, register_envs
 from sb3_grcpo.envs.morphology import HIP_BODIES, LEG_SCALE_RANGE, lowest_point, scaled_xml_path, stock_xml_path
 
 ROBOT_VERSIONS = [(robot, version) for robot in ROBOTS for version in VERSIONS]
@@ -92,9 +91,7 @@ def test_leg_segments_scale_exactly(robot, version, leg_scale):
         np.testing.assert_array_equal(scaled.body_pos[hip], stock.body_pos[hip])
         below_hip = [body for body in _subtree_bodies(stock, hip) if body != hip]
         assert below_hip, "every hip has a lower leg"
-        np.testing.assert_allclose(
-            scaled.body_pos[below_hip], leg_scale * stock.body_pos[below_hip], rtol=0, atol=1e-14
-        )
+        np.testing.assert_allclose(scaled.body_pos[below_hip], leg_scale * stock.body_pos[below_hip], rtol=0, atol=1e-14)
 
     leg_geoms = in_leg[stock.geom_bodyid]
     assert leg_geoms.sum() >= len(HIP_BODIES[robot]) * 2
@@ -133,7 +130,7 @@ def test_limb_points_scale_about_the_hip_in_random_poses(robot, version):
             hip = stock.body(hip_name).id
             bodies = _subtree_bodies(stock, hip)
             geoms = np.flatnonzero(np.isin(stock.geom_bodyid, bodies))
-            for points_of in (lambda d: d.xpos[bodies], lambda d: d.geom_xpos[geoms]):
+            for points_of in (lambda d, b=bodies: d.xpos[b], lambda d, g=geoms: d.geom_xpos[g]):
                 stock_rel = points_of(stock_data) - stock_data.xpos[hip]
                 scaled_rel = points_of(scaled_data) - scaled_data.xpos[hip]
                 np.testing.assert_allclose(scaled_rel, leg_scale * stock_rel, rtol=0, atol=1e-12)

@@ -90,7 +90,7 @@ def test_costs_stay_with_their_episode_across_vec_envs():
         [lambda: Monitor(ScheduledCostEnv([3, 5], [0, 2])), lambda: Monitor(ScheduledCostEnv([4, 2], [4, 1]))]
     )
     stats = evaluate_with_cost(ConstantModel(), vec_env, n_eval_episodes=4)
-    episodes = sorted(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"]))
+    episodes = sorted(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"], strict=True))
     # (reward, cost, length) of each episode: the episodes end interleaved across the two envs
     assert episodes == [(4.0, 1.0, 2), (6.0, 0.0, 3), (8.0, 4.0, 4), (10.0, 2.0, 5)]
     assert stats["step_violation_rate"] == pytest.approx(7 / 14)
@@ -135,7 +135,7 @@ def test_matches_a_manual_rollout_of_a_registered_id():
             if terminated or truncated:
                 expected.append((total_reward, info["episode_cost"], length))
                 break
-    measured = list(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"]))
+    measured = list(zip(stats["episode_rewards"], stats["episode_costs"], stats["episode_lengths"], strict=True))
     np.testing.assert_allclose(measured, expected, rtol=1e-8)  # Monitor rounds returns to 6 decimals
     assert stats["mean_cost"] > 0  # a zero-action Hopper falls over: the cost is exercised
     assert stats["step_violation_rate"] == pytest.approx(sum(e[1] for e in expected) / sum(e[2] for e in expected))

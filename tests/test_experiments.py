@@ -271,3 +271,25 @@ def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
     cells = pd.DataFrame([{"kind": "train", "env": ENV, "method": m, "seed": s} for m, s in rows])
     kept = ablation_cells(cells)
     assert sorted(zip(kept["method"], kept["seed"], strict=True)) == [("grpcpo", 0), ("grpcpo_no_risk_net", 0)]
+
+
+def test_claims_quote_each_robots_own_figures():
+    from sb3_grcpo.experiments.report import _claims
+
+    metrics = {
+        f"{prefix}_{name}_mean": value
+        for prefix in ("eval", "train")
+        for name, value in (("reward", 100.0), ("cost", 5.0), ("length", 500.0), ("violation_rate", 0.5))
+    } | {"eval_step_violation_rate_mean": 0.01}
+    zero = pd.DataFrame([{"robot": "Walker2d", "variant": "LongLeg", **metrics, "eval_reward_mean": 50.0}])
+    compare = pd.DataFrame(
+        [
+            {"env": "Walker2dLongLeg-v4", "method": m, **metrics, "eval_reward_mean": r}
+            for m, r in (("ppo", 80.0), ("pcpo", 100.0), ("grpcpo", 100.0))
+        ]
+    )
+    lines = _claims(zero, compare, pd.DataFrame())
+    text = "\n".join(lines)
+    assert "nan" not in text and "paper not reported" in text  # Walker2d's rewards are "unavailable" in the paper
+    assert "Walker2d reward 13.7% above PPO from scratch (V.C.1): GRPCPO 100.0 vs PPO 80.0 (+25%)" in text
+    assert "Walker2d reward comparable to PCPO from scratch" in text and "Hopper" not in text

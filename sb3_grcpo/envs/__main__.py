@@ -7,6 +7,7 @@ with zero actions and with uniform random actions (a few seeded episodes each).
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 import warnings
 from typing import Any
@@ -67,7 +68,7 @@ def variant_table(version: str = "v4", n_episodes: int = 2, seed: int = 0) -> li
         for variant in ("ShortLeg", "Tilt", "LongLeg"):
             row: dict[str, Any] = {"robot": robot, "variant": variant, "leg_scale": VARIANT_SCALES[variant]}
             for name in ("zero", "random"):
-                env = DummyVecEnv([lambda: gym.make(env_id(robot, variant, version))])
+                env = DummyVecEnv([functools.partial(gym.make, env_id(robot, variant, version))])
                 env.seed(seed)
                 space = env.action_space
                 policy = ConstantActionPolicy(np.zeros(space.shape)) if name == "zero" else RandomPolicy(space, seed)

@@ -64,8 +64,16 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium.envs.mujoco import ant_v4, ant_v5, half_cheetah_v4, half_cheetah_v5, hopper_v4, hopper_v5
-from gymnasium.envs.mujoco import walker2d_v4, walker2d_v5
+from gymnasium.envs.mujoco import (
+    ant_v4,
+    ant_v5,
+    half_cheetah_v4,
+    half_cheetah_v5,
+    hopper_v4,
+    hopper_v5,
+    walker2d_v4,
+    walker2d_v5,
+)
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils import EzPickle

@@ -61,6 +61,24 @@ PAPER_REWARD_IMPROVEMENT_PCT: dict[tuple[str, str], float] = {
     ("Hopper", "ShortLeg"): 122.18,
     ("Hopper", "LongLeg"): 199.20,
 }
+#: Paper section V.C.1: GRPCPO's reward against each method from scratch, (robot, variant, method) -> the claim.
+PAPER_BASELINE_CLAIMS: dict[tuple[str, str, str], str] = {
+    **{
+        (robot, variant, method): claim
+        for robot, method, claim in (
+            ("Ant", "ppo", "59.2%-62.4% above PPO from scratch"),
+            ("Ant", "pcpo", "27.2%-113.7% above PCPO from scratch"),
+            ("HalfCheetah", "ppo", "65.5%-68.5% above PPO from scratch"),
+            ("HalfCheetah", "pcpo", "36.0%-46.5% above PCPO from scratch"),
+            ("Hopper", "ppo", "comparable to PPO from scratch (< 3% difference)"),
+            ("Hopper", "pcpo", "27.2%-117.5% above PCPO from scratch"),
+            ("Walker2d", "pcpo", "comparable to PCPO from scratch"),
+        )
+        for variant in ("ShortLeg", "LongLeg")
+    },
+    ("Walker2d", "ShortLeg", "ppo"): "15.2% above PPO from scratch",
+    ("Walker2d", "LongLeg", "ppo"): "13.7% above PPO from scratch",
+}
 #: Paper section V.D (Ant-LongLeg): reward change of each ablation against the full method, in percent.
 PAPER_ABLATION_REWARD_CHANGE_PCT: dict[str, float] = {
     "grpcpo_no_risk_net": -49.86,
@@ -347,7 +365,8 @@ def _claims(zero: pd.DataFrame, compare: pd.DataFrame, ablation: pd.DataFrame) -
                     lines.append(
                         f"{env}, GRPCPO vs direct transfer (V.B): reward {z['eval_reward_mean']:.1f} -> "
                         f"{g['eval_reward_mean']:.1f} "
-                        f"({_pct(g['eval_reward_mean'], z['eval_reward_mean'])}; paper +{paper_pct:.0f}%), episode cost "
+                        f"({_pct(g['eval_reward_mean'], z['eval_reward_mean'])}; paper "
+                        f"{'not reported' if math.isnan(paper_pct) else f'+{paper_pct:.0f}%'}), episode cost "
                         f"{z['eval_cost_mean']:.1f} -> {g['eval_cost_mean']:.1f} "
                         f"({_pct(g['eval_cost_mean'], z['eval_cost_mean'])}; paper "
                         f"{paper_z[0]:.2f} -> {PAPER_GRPCPO_COST.get((robot, variant), math.nan):.3f}, >99% less), at "
@@ -363,14 +382,12 @@ def _claims(zero: pd.DataFrame, compare: pd.DataFrame, ablation: pd.DataFrame) -
                     f"{100 * g['eval_step_violation_rate_mean']:.1f}% of "
                     f"evaluation steps: {verdict}."
                 )
-                for base, claim in (
-                    ("ppo", "comparable to PPO from scratch (< 3% difference)"),
-                    ("pcpo", "27.2%-117.5% above PCPO from scratch"),
-                ):
-                    if base in rows.index and robot == "Hopper":
+                for base in ("ppo", "pcpo"):
+                    claim = PAPER_BASELINE_CLAIMS.get((robot, variant, base))
+                    if base in rows.index and claim is not None:
                         b = rows.loc[base]
                         lines.append(
-                            f"{env}, Hopper reward {claim} (V.C.1): GRPCPO {g['eval_reward_mean']:.1f} vs {base.upper()} "
+                            f"{env}, {robot} reward {claim} (V.C.1): GRPCPO {g['eval_reward_mean']:.1f} vs {base.upper()} "
                             f"{b['eval_reward_mean']:.1f} "
                             f"({_pct(g['eval_reward_mean'], b['eval_reward_mean'])}); episode cost "
                             f"{g['eval_cost_mean']:.1f} vs {b['eval_cost_mean']:.1f}, "
