@@ -103,6 +103,18 @@ def test_pcpo_at_the_reference_quantile_takes_the_grpcpo_cells_limit(results):
     costs = grpcpo["grpcpo"]["reference_costs"]
     assert len(costs) == 3 and min(costs) - 1e-6 <= quantile <= max(costs) + 1e-6
     assert pcpo["cost_limit"] == pytest.approx(quantile)
+    # the result records what the constructor got: the override and the limit
+    assert pcpo["hyperparams"]["cost_limit"] == pytest.approx(quantile) and pcpo["hyperparams"]["n_steps"] == 256
+
+
+def test_an_arms_result_records_its_own_switch(results):
+    from sb3_grcpo.experiments.cells import build_model
+
+    root, _, _ = results
+    experiment = Experiment(str(root), overrides=parse_overrides(["n_steps=256"]))
+    model, info = build_model(experiment, ENV, "grpcpo_chain", 0)
+    assert model.constraint.linearization == "chain" and info["hyperparams"]["risk_linearization"] == "chain"
+    model.get_env().close()
 
 
 def test_report_tables_match_their_csv(results):

@@ -254,10 +254,12 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         from stable_baselines3 import PPO
 
         settings = method_settings("ppo", env, overrides)
-        model = PPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **settings.kwargs)
+        kwargs = settings.kwargs
+        model = PPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **kwargs)
     elif method == "pcpo":
         settings = method_settings("pcpo", env, overrides)
-        model = PCPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **settings.kwargs)
+        kwargs = settings.kwargs
+        model = PCPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **kwargs)
     elif method.startswith("grpcpo"):
         from sb3_grcpo.grpcpo import GRPCPO
 
@@ -294,8 +296,9 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
     else:
         raise ValueError(f"Unknown method {method!r}: use one of {list(TRAIN_METHODS)}.")
     info["algo"] = settings.algo
+    # what the constructor got: the yml entry with the overrides, plus the arm's own switches
     info["hyperparams"] = {
-        k: repr(v) if not isinstance(v, (int, float, str, bool, type(None))) else v for k, v in settings.kwargs.items()
+        k: repr(v) if not isinstance(v, (int, float, str, bool, type(None))) else v for k, v in kwargs.items()
     }
     return model, info
 
