@@ -1,3 +1,7 @@
+"""The constraint objects: PCPO's absolute limit and GRPCPO's generalized risk constraint (both linearisations)."""
+
+import math
+
 import numpy as np
 import pytest
 
@@ -50,6 +54,8 @@ def test_chain_form_recovers_where_the_map_is_flat(fitted_network):
     lin = constraint.linearize(far_above, 100.0)
     assert lin.b > 0 and lin.recovery
     assert constraint.log_values()["train/risk_recoveries"] == 1.0
+    # no first-order target where h_psi is flat (1/slope would log a huge, meaningless cost)
+    assert math.isnan(constraint.log_values()["train/risk_implied_target"])
 
 
 def test_threshold_follows_eq15_and_is_saved(fitted_network):

@@ -210,7 +210,8 @@ class GeneralizedRiskConstraint(CostConstraint):
         sigma = getattr(self.risk_map, "sigma_ref", 1.0)
         flat = slope * float(sigma) < self.min_slope
         self._last["train/risk_slope"] = slope
-        self._last["train/risk_implied_target"] = episode_cost - b / slope if slope > 0 else math.nan
+        # the cost the first-order model puts at p_hat = delta_t; meaningless where h_psi is flat
+        self._last["train/risk_implied_target"] = math.nan if flat else episode_cost - b / slope
         if flat and b > 0:
             self.n_recoveries += 1
         self._last["train/risk_recoveries"] = float(self.n_recoveries)
