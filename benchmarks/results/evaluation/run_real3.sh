@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Third part of the real run (session 2, started 05:15 UTC), worker 1 of 2: Hopper's missing seed-2 comparison
+# Third part of the real run (session 2, started 05:11 UTC), worker 1 of 2: Hopper's missing seed-2 comparison
 # cells, then the ablation arms seed by seed (grpcpo_chain first, since it has not run yet).
 set -u
 cd "$(dirname "$0")/../../.."

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Walker2d part of the real run (session 2, started 05:15 UTC), worker 2 of 2, same folder and protocol as Hopper:
+# Walker2d part of the real run (session 2, started 05:11 UTC), worker 2 of 2, same folder and protocol as Hopper:
 # the 400k-step source, Table I, then the comparison seed by seed.
 set -u
 cd "$(dirname "$0")/../../.."
