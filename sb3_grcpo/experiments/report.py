@@ -617,8 +617,8 @@ def write_report(root: Path, out: Path) -> Path:
         f"- The episode violation rate is 1.00 in {saturated} of {n_evaluations} evaluations here (the source on its "
         "own body included), so it cannot carry a comparison alone: read it with the episode cost, the episode "
         'length (a policy that falls early "meets" an episode-cost limit) and the per-step share.\n'
-        f"- Budgets here ({budgets}) are far below the paper's 1M steps per run and 5 seeds; the results state what "
-        "was measured at this budget.\n"
+        f"- Budgets here ({budgets}) are far below the paper's 1M steps per run (the paper: 5 seeds; `n_seeds` says how "
+        "many each row has); the results state what was measured at this budget.\n"
     )
     text = "\n".join(sections)
     path = out / "report.md"
