@@ -148,6 +148,7 @@ def test_vecnormalize_progress_bar_tensorboard_and_logged_keys(tmp_path):
     assert any((tmp_path / "tb").rglob("events.out.tfevents*"))
     model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     model.learn(240, reset_num_timesteps=False)  # train/ keys reach the csv from the second dump on
+    model.logger.close()
     header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
     for key in [
         "rollout/ep_cost_mean",
