@@ -430,6 +430,21 @@ def _claims(zero: pd.DataFrame, compare: pd.DataFrame, ablation: pd.DataFrame) -
     return lines
 
 
+def _table_section(
+    stem: Path,
+    table: pd.DataFrame,
+    keys: list[str],
+    prefixes: tuple[str, ...],
+    extra: list[tuple[str, str, int]],
+    *texts: str,
+) -> list[str]:
+    """Write ``table`` as ``<stem>.csv`` and ``<stem>.md``; return the report section: ``texts``, then the table."""
+    write_csv(stem.with_suffix(".csv"), table)
+    md = markdown_table(table, keys, _metric_columns(prefixes), extra)
+    write_atomic(stem.with_suffix(".md"), md)
+    return [*texts, md]
+
+
 def write_report(root: Path, out: Path) -> Path:
     """Build every table, figure and the markdown report of the finished cells in ``root``.
 
@@ -490,55 +505,43 @@ def write_report(root: Path, out: Path) -> Path:
         sections.append(markdown_table(sources_md, ["env"], _metric_columns(("eval", "train"))))
 
     if not zero.empty:
-        write_csv(out / "zero_shot_table.csv", zero)
-        md = markdown_table(
+        sections += _table_section(
+            out / "zero_shot_table",
             zero,
             ["robot", "variant"],
-            _metric_columns(("eval", "stoch")),
+            ("eval", "stoch"),
             [("paper_cost", "paper cost", 2), ("paper_reward", "paper reward", 2)],
-        )
-        write_atomic(out / "zero_shot_table.md", md)
-        sections.append("## Table I: zero-shot transfer (the source unchanged)\n")
-        sections.append(
+            "## Table I: zero-shot transfer (the source unchanged)\n",
             "Deterministic (`eval`, the paper's protocol) and stochastic (`stochastic`, what GRPCPO's Phase 1 and training "
             "rollouts see) "
-            "evaluation of the source; `Tilt` is its own body. Paper columns: Table I.\n"
+            "evaluation of the source; `Tilt` is its own body. Paper columns: Table I.\n",
         )
-        sections.append(md)
     if not compare.empty:
-        write_csv(out / "compare_table.csv", compare)
-        md = markdown_table(
+        sections += _table_section(
+            out / "compare_table",
             compare,
             ["env", "method"],
-            _metric_columns(("eval", "train")),
+            ("eval", "train"),
             [("reference_quantile", "ref. quantile", 1), ("cost_limit_final", "final d_t", 1)],
-        )
-        write_atomic(out / "compare_table.md", md)
-        sections.append("## Comparison with PPO and PCPO from scratch (Fig. 2, 3 end points)\n")
-        sections.append(
+            "## Comparison with PPO and PCPO from scratch (Fig. 2, 3 end points)\n",
             "`ppo`, `pcpo`: from scratch on the target body; `grpcpo`: from the source. `ref. quantile`: the reference cost "
             "at delta_target "
-            "(GRPCPO's Phase 1, h_psi^-1); `final d_t`: the cost limit its last threshold stood for.\n"
+            "(GRPCPO's Phase 1, h_psi^-1); `final d_t`: the cost limit its last threshold stood for.\n",
         )
-        sections.append(md)
     if not ablation.empty:
-        write_csv(out / "ablation_table.csv", ablation)
-        md = markdown_table(
+        sections += _table_section(
+            out / "ablation_table",
             ablation,
             ["env", "method"],
-            _metric_columns(("eval", "train")),
+            ("eval", "train"),
             [("cost_limit", "PCPO cost limit", 1), ("reference_quantile", "ref. quantile", 1)],
-        )
-        write_atomic(out / "ablation_table.md", md)
-        sections.append("## Ablations (Fig. 4)\n")
-        sections.append("\n".join(f"- `{arm}`: {text}" for arm, text in ABLATION_ARMS.items()) + "\n")
-        sections.append(
+            "## Ablations (Fig. 4)\n",
+            "\n".join(f"- `{arm}`: {text}" for arm, text in ABLATION_ARMS.items()) + "\n",
             "`pcpo_source_quantile` takes its cost_limit from the matching `grpcpo` cell (same env and seed): "
             "`model.constraint.risk_map.cost_quantile(delta_target)` after that cell's Phase 1, i.e. exactly the limit "
             "GRPCPO's "
-            "quantile form starts from.\n"
+            "quantile form starts from.\n",
         )
-        sections.append(md)
 
     figures = []
     train_kinds = cells[cells["kind"] == "train"]

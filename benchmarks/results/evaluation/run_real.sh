@@ -2,10 +2,7 @@
 # The real run of the evaluation (see COMMANDS.md): resumable stages in priority order, one worker.
 # Models and cells: runs/evaluation (gitignored); published tables/figures: benchmarks/results/evaluation.
 set -u
-cd "$(dirname "$0")/../../.."
-R="--results-dir runs/evaluation --eval-freq 10000 --eval-episodes 5 --workers 1"
-S="python -m sb3_grcpo.experiments"
-run() { echo "=== $(date -u +%H:%M:%S) $*"; "$@"; echo "=== $(date -u +%H:%M:%S) rc=$?"; }
+source "$(dirname "$0")/common.sh"
 run $S source --robots Hopper --budget 400000 --seeds 0 $R
 run $S zero-shot --robots Hopper --variants ShortLeg LongLeg $R
 run $S compare --robots Hopper --variants LongLeg --seeds 0 --budget 150000 $R

@@ -2,11 +2,8 @@
 # Third part of the real run (session 2, started 05:11 UTC), worker 1 of 2: Hopper's missing seed-2 comparison
 # cells, then the ablation arms seed by seed (grpcpo_chain first, since it has not run yet).
 set -u
-cd "$(dirname "$0")/../../.."
-R="--results-dir runs/evaluation --eval-freq 10000 --eval-episodes 5 --workers 1"
-S="python -m sb3_grcpo.experiments"
+source "$(dirname "$0")/common.sh"
 A="ablate --robots Hopper --variants LongLeg --budget 150000"
-run() { echo "=== $(date -u +%H:%M:%S) $*"; "$@"; echo "=== $(date -u +%H:%M:%S) rc=$?"; }
 run $S compare --robots Hopper --variants LongLeg ShortLeg --seeds 2 --budget 150000 $R
 run $S $A --seeds 0 --arms grpcpo_chain $R
 for seed in 1 2; do

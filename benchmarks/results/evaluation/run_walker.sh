@@ -2,10 +2,7 @@
 # Walker2d part of the real run (session 2, started 05:11 UTC), worker 2 of 2, same folder and protocol as Hopper:
 # the 400k-step source, Table I, then the comparison seed by seed.
 set -u
-cd "$(dirname "$0")/../../.."
-R="--results-dir runs/evaluation --eval-freq 10000 --eval-episodes 5 --workers 1"
-S="python -m sb3_grcpo.experiments"
-run() { echo "=== $(date -u +%H:%M:%S) $*"; "$@"; echo "=== $(date -u +%H:%M:%S) rc=$?"; }
+source "$(dirname "$0")/common.sh"
 run $S source --robots Walker2d --budget 400000 --seeds 0 $R
 run $S zero-shot --robots Walker2d --variants ShortLeg LongLeg $R
 for seed in 0 1 2; do

@@ -3,10 +3,7 @@
 # Walker2d comparison (same commands, hence the same Optuna studies; cell locks keep the two apart), then the
 # Hopper comparison's seeds 3 and 4 (the paper's 5 seeds), which run_follow.sh joins.
 set -u
-cd "$(dirname "$0")/../../.."
-R="--results-dir runs/evaluation --eval-freq 10000 --eval-episodes 5 --workers 1"
-S="python -m sb3_grcpo.experiments"
-run() { echo "=== $(date -u +%H:%M:%S) $*"; "$@"; echo "=== $(date -u +%H:%M:%S) rc=$?"; }
+source "$(dirname "$0")/common.sh"
 while pgrep -f run_real3.sh > /dev/null; do sleep 30; done
 for seed in 1 2 0; do
   run $S compare --robots Walker2d --variants LongLeg ShortLeg --seeds $seed --budget 150000 $R
