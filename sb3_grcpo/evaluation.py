@@ -1,72 +1,91 @@
-"""Evaluate a policy's return and safety cost: SB3's ``evaluate_policy`` plus ``info["cost"]``.
+"""Evaluate a policy's return and safety cost: SB3's ``evaluate_policy`` and ``EvalCallback`` plus ``info["cost"]``.
 
-Costs are summed per episode from ``info["cost"]`` (set by :class:`sb3_grcpo.envs.TiltCost` or
-any env following the Safety-Gymnasium convention) through ``evaluate_policy``'s per-step
-callback, with the same episode bookkeeping as the rewards, so the i-th cost belongs to the
-i-th reward.
+Costs are read (:func:`~sb3_grcpo.common.costs.read_cost`) and summed per episode
+(:class:`~sb3_grcpo.common.costs.EpisodeCostTracker`) through ``evaluate_policy``'s per-step callback,
+with the same episode bookkeeping as the rewards, so the i-th cost belongs to the i-th reward; the
+statistics are :func:`~sb3_grcpo.common.costs.summarize_episodes`'.
+
+- :func:`evaluate_with_cost`: one evaluation, its statistics.
+- :class:`CostEvalCallback`: SB3's ``EvalCallback`` with the same cost statistics at every evaluation
+  (the one cost-aware evaluation callback: the experiment runner and the zoo plugin use it).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     VecEnv,
-    VecMonitor,
     VecNormalize,
-    is_vecenv_wrapped,
     unwrap_vec_wrapper,
 )
 
+from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, summarize_episodes
+
+__all__ = ["CostEvalCallback", "evaluate_with_cost", "summarize_episodes"]
+
 
 class _CostRecorder:
-    """``evaluate_policy`` callback: sums ``info["cost"]`` (and raw rewards) per env episode.
+    """``evaluate_policy`` callback: each env episode's cost, reward and length.
 
     An episode ends where ``evaluate_policy`` ends one: at ``done``, and when the env is
-    Monitor-wrapped only where ``info`` holds Monitor's ``"episode"``.
+    Monitor-wrapped only where ``info`` holds Monitor's ``"episode"``. Its reward and length are then
+    Monitor's (what ``evaluate_policy`` returns); without a Monitor, the sum of the raw rewards
+    (``VecNormalize.get_original_reward()`` when there is a VecNormalize) and the steps counted here.
 
-    :param n_envs: number of envs of the VecEnv
-    :param vec_normalize: the VecNormalize of the env, if any (its original rewards are summed)
+    :param env: the evaluated VecEnv
+    :param required: False: an env that reports no cost at all is recorded without costs
+        (:attr:`has_costs` False; see :mod:`sb3_grcpo.common.costs`); one that reports a cost on some
+        steps and not on others is an error either way
     """
 
-    def __init__(self, n_envs: int, vec_normalize: VecNormalize | None) -> None:
-        self.vec_normalize = vec_normalize
-        self.current_costs = np.zeros(n_envs)
-        self.current_raw_rewards = np.zeros(n_envs)
-        self.current_lengths = np.zeros(n_envs, dtype=int)
-        self.episode_costs: list[float] = []
-        self.episode_raw_rewards: list[float] = []
-        self.episode_lengths: list[int] = []
+    def __init__(self, env: VecEnv, required: bool = True) -> None:
+        self.vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
+        self.required = required
+        self.tracker = EpisodeCostTracker(env.num_envs)
+        self.episodes: list[CostEpisode] = []
+        self.has_costs: bool | None = None  # unknown until the first step
 
     def __call__(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         i, info = locals_["i"], locals_["info"]
-        if "cost" not in info:
+        cost = read_cost(info, f"The evaluation env (sub-env {i})", required=self.required or bool(self.has_costs))
+        if self.has_costs is None:
+            self.has_costs = cost is not None
+        elif cost is not None and not self.has_costs:
             raise ValueError(
-                f"The env did not report info['cost'] (info keys: {sorted(info)}): wrap it in "
-                "sb3_grcpo.envs.TiltCost, or use a registered id such as 'HopperTilt-v4'."
+                f"The evaluation env (sub-env {i}) reported info['cost'] only after steps without one: an env must "
+                "report a cost on every step or on none."
             )
-        cost = float(info["cost"])
-        if not math.isfinite(cost):
-            raise ValueError(f"info['cost'] must be a finite float, got {info['cost']!r}.")
-        self.current_costs[i] += cost
-        self.current_lengths[i] += 1
         if self.vec_normalize is not None:
-            self.current_raw_rewards[i] += float(self.vec_normalize.get_original_reward()[i])
+            reward = float(self.vec_normalize.get_original_reward()[i])
         else:
-            self.current_raw_rewards[i] += float(locals_["reward"])
-        if locals_["done"] and (not locals_["is_monitor_wrapped"] or "episode" in info):
-            self.episode_costs.append(float(self.current_costs[i]))
-            self.episode_raw_rewards.append(float(self.current_raw_rewards[i]))
-            self.episode_lengths.append(int(self.current_lengths[i]))
-            self.current_costs[i] = 0.0
-            self.current_raw_rewards[i] = 0.0
-            self.current_lengths[i] = 0
+            reward = float(locals_["reward"])
+        monitored = locals_["is_monitor_wrapped"]
+        ended = bool(locals_["done"]) and (not monitored or "episode" in info)
+        episode = self.tracker.step_env(i, 0.0 if cost is None else cost, ended, reward)
+        if episode is not None:
+            if monitored:  # what evaluate_policy returns: Monitor's raw return and length
+                episode = CostEpisode(
+                    cost=episode.cost,
+                    length=int(info["episode"]["l"]),
+                    reward=float(info["episode"]["r"]),
+                    violating_steps=episode.violating_steps,
+                )
+            self.episodes.append(episode)
+
+    def summary(self) -> dict[str, Any] | None:
+        """:func:`summarize_episodes` of the recorded episodes (None when the env reports no costs)."""
+        if not self.has_costs:
+            return None
+        return summarize_episodes(
+            [e.cost for e in self.episodes], [e.length for e in self.episodes], [e.reward for e in self.episodes]
+        )
 
 
 def evaluate_with_cost(
@@ -82,9 +101,9 @@ def evaluate_with_cost(
     when there is a VecNormalize. A VecNormalize is evaluated with ``training=False``
     (statistics frozen) and its flag is restored afterwards.
 
-    ``step_violation_rate`` is ``sum(episode_costs) / sum(episode_lengths)``: the share of
-    violating steps for a 0/1 cost such as :class:`~sb3_grcpo.envs.TiltCost`'s (for another cost,
-    the mean cost per step).
+    The statistics are :func:`~sb3_grcpo.common.costs.summarize_episodes`'; e.g. ``step_violation_rate``
+    is ``sum(episode_costs) / sum(episode_lengths)``: the share of violating steps for a 0/1 cost such as
+    :class:`~sb3_grcpo.envs.TiltCost`'s (for another cost, the mean cost per step).
 
     :param model: anything with SB3's ``predict`` (an algorithm or a policy)
     :param env: a ``gym.Env`` or ``VecEnv`` whose steps report ``info["cost"]``
@@ -92,8 +111,8 @@ def evaluate_with_cost(
     :param deterministic: deterministic actions
     :return: dict with ``mean_reward``, ``std_reward``, ``mean_cost``, ``std_cost``,
         ``mean_length``, ``std_length``, ``violation_rate`` (share of episodes with cost > 0),
-        ``step_violation_rate``, and the per-episode lists ``episode_rewards``,
-        ``episode_costs``, ``episode_lengths``
+        ``step_violation_rate``, the per-episode lists ``episode_rewards``, ``episode_costs``,
+        ``episode_lengths``, and ``mean_cost_rate``, ``std_cost_rate`` (of the per-episode cost / length)
     """
     if not callable(getattr(model, "predict", None)):
         raise TypeError(f"model must have a predict method (an SB3 model or policy), got {type(model).__name__}.")
@@ -107,11 +126,11 @@ def evaluate_with_cost(
 
     vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
     was_training = vec_normalize.training if vec_normalize is not None else None
-    recorder = _CostRecorder(env.num_envs, vec_normalize)  # type: ignore[arg-type]
+    recorder = _CostRecorder(env)
     try:
         if vec_normalize is not None:
             vec_normalize.training = False
-        rewards, lengths = evaluate_policy(
+        evaluate_policy(
             model,
             env,
             n_eval_episodes=n_eval_episodes,
@@ -123,12 +142,9 @@ def evaluate_with_cost(
     finally:
         if vec_normalize is not None:
             vec_normalize.training = was_training  # type: ignore[assignment]
-
-    # the same test evaluate_policy makes
-    is_monitor_wrapped = is_vecenv_wrapped(env, VecMonitor) or env.env_is_wrapped(Monitor)[0]
-    if not is_monitor_wrapped:  # evaluate_policy summed what env.step returned: maybe normalised
-        rewards, lengths = recorder.episode_raw_rewards, recorder.episode_lengths
-    return summarize_episodes(rewards, recorder.episode_costs, lengths)  # type: ignore[arg-type]
+    summary = recorder.summary()
+    assert summary is not None  # costs are required here
+    return summary
 
 
 def _is_monitor_wrapped(env: gym.Env) -> bool:
@@ -139,32 +155,129 @@ def _is_monitor_wrapped(env: gym.Env) -> bool:
     return False
 
 
-def summarize_episodes(episode_rewards: list[float], episode_costs: list[float], episode_lengths: list[int]) -> dict[str, Any]:
-    """Statistics of evaluated episodes (see :func:`evaluate_with_cost`).
-
-    :param episode_rewards: return of each episode
-    :param episode_costs: undiscounted cost of each episode
-    :param episode_lengths: steps of each episode
-    :return: the statistics dict
+class CostEvalCallback(EvalCallback):
     """
-    if not (len(episode_rewards) == len(episode_costs) == len(episode_lengths) > 0):
-        raise ValueError(
-            f"Need the same positive number of rewards, costs and lengths, got "
-            f"{len(episode_rewards)}, {len(episode_costs)}, {len(episode_lengths)}."
-        )
-    rewards = np.asarray(episode_rewards, dtype=float)
-    costs = np.asarray(episode_costs, dtype=float)
-    lengths = np.asarray(episode_lengths, dtype=float)
-    return {
-        "mean_reward": float(rewards.mean()),
-        "std_reward": float(rewards.std()),
-        "mean_cost": float(costs.mean()),
-        "std_cost": float(costs.std()),
-        "mean_length": float(lengths.mean()),
-        "std_length": float(lengths.std()),
-        "violation_rate": float((costs > 0).mean()),
-        "step_violation_rate": float(costs.sum() / lengths.sum()),
-        "episode_rewards": [float(r) for r in rewards],
-        "episode_costs": [float(c) for c in costs],
-        "episode_lengths": [int(n) for n in episode_lengths],
-    }
+    SB3's :class:`~stable_baselines3.common.callbacks.EvalCallback` that also measures the cost of each
+    evaluation episode (``info["cost"]``, through ``evaluate_policy``'s per-step callback, as
+    :func:`evaluate_with_cost`). Everything EvalCallback does stays (``evaluations.npz``, best model,
+    ``eval/mean_reward``, callbacks on a new best and after each evaluation). Per evaluation it adds:
+
+    - ``last_cost_stats``: the :func:`~sb3_grcpo.common.costs.summarize_episodes` statistics of its
+      episodes (rewards as :func:`evaluate_with_cost` reports them), and a row ``{"timesteps": ..., **stats}``
+      (the scalar statistics) in ``rows``;
+    - the log keys ``eval/mean_ep_cost``, ``eval/violation_rate``, ``eval/step_violation_rate`` and
+      ``eval/mean_cost_rate`` (recorded before EvalCallback dumps the logger);
+    - with a ``log_path``, ``costs`` and ``violating_steps`` (each n_evaluations x n_eval_episodes, like
+      ``results``) in ``evaluations.npz``, so ``python -m rl_zoo3.plots.all_plots ... -k costs`` plots
+      evaluation costs.
+
+    Missing cost (see :mod:`sb3_grcpo.common.costs`): ``require_cost=None`` (default) requires a cost
+    when the model is constrained (a PCPO/GRPCPO), and otherwise evaluates an env that reports no cost at
+    all as EvalCallback does (``last_cost_stats`` None, no cost keys): the zoo plugin puts this class in
+    place of the zoo's EvalCallback for every algorithm and env. True: always required; False: never.
+
+    Schedule: by default EvalCallback's, every ``eval_freq`` calls of the callback (vectorised steps).
+    ``between_rollouts=True``: at the start of training and then at the first rollout start after each
+    further ``eval_freq`` *total timesteps*, so an on-policy rollout is never interrupted (the experiment
+    runner's choice); the return values of ``callback_on_new_best`` / ``callback_after_eval`` cannot stop
+    training there.
+
+    :param eval_env: the evaluation env (Monitor-wrapped; VecNormalize with ``training=False`` when the
+        training env normalises)
+    :param args: EvalCallback's positional arguments
+    :param require_cost: see above
+    :param between_rollouts: see above
+    :param kwargs: EvalCallback's keyword arguments
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | VecEnv,
+        *args: Any,
+        require_cost: bool | None = None,
+        between_rollouts: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(eval_env, *args, **kwargs)
+        if self.eval_freq < 1 and between_rollouts:
+            raise ValueError(f"eval_freq must be >= 1 timestep with between_rollouts, got {self.eval_freq}.")
+        self.require_cost = require_cost
+        self.between_rollouts = between_rollouts
+        self.last_cost_stats: dict[str, Any] | None = None
+        self.rows: list[dict[str, float]] = []
+        self.evaluations_costs: list[list[float]] = []
+        self.evaluations_violating_steps: list[list[int]] = []
+        self._recorder: _CostRecorder | None = None
+        self._next_eval = 0
+
+    def _cost_required(self) -> bool:
+        if self.require_cost is not None:
+            return self.require_cost
+        from sb3_grcpo.pcpo.pcpo import PCPO  # (GRPCPO is a PCPO)
+
+        return isinstance(self.model, PCPO)
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        recorder = self._recorder
+        assert recorder is not None
+        n_before = len(recorder.episodes)
+        recorder(locals_, globals_)
+        if len(recorder.episodes) == self.n_eval_episodes > n_before and recorder.has_costs:
+            # the last episode of this evaluation: record before EvalCallback dumps the logger
+            self.last_cost_stats = recorder.summary()
+            assert self.last_cost_stats is not None
+            self.logger.record("eval/mean_ep_cost", self.last_cost_stats["mean_cost"])
+            self.logger.record("eval/violation_rate", self.last_cost_stats["violation_rate"])
+            self.logger.record("eval/step_violation_rate", self.last_cost_stats["step_violation_rate"])
+            self.logger.record("eval/mean_cost_rate", self.last_cost_stats["mean_cost_rate"])
+
+    def evaluate(self) -> bool:
+        """
+        Run one evaluation now (EvalCallback's: its ``_on_step`` evaluates when ``n_calls % eval_freq == 0``,
+        so ``eval_freq`` is 1 meanwhile), with costs.
+
+        :return: whether training should continue (EvalCallback's answer)
+        """
+        self._recorder = _CostRecorder(self.eval_env, required=self._cost_required())
+        self.last_cost_stats = None
+        eval_freq, self.eval_freq = self.eval_freq, 1
+        try:
+            continue_training = super()._on_step()
+        finally:
+            self.eval_freq = eval_freq
+        stats = self.last_cost_stats
+        if stats is not None:
+            self.rows.append({"timesteps": int(self.num_timesteps), **{k: v for k, v in stats.items() if np.isscalar(v)}})
+            if self.log_path is not None:
+                self.evaluations_costs.append(stats["episode_costs"])
+                self.evaluations_violating_steps.append([e.violating_steps for e in self._recorder.episodes])
+                extra = {"successes": self.evaluations_successes} if self.evaluations_successes else {}
+                np.savez(
+                    self.log_path,
+                    timesteps=self.evaluations_timesteps,
+                    results=self.evaluations_results,
+                    ep_lengths=self.evaluations_length,
+                    costs=self.evaluations_costs,
+                    violating_steps=self.evaluations_violating_steps,
+                    **extra,  # type: ignore[arg-type]
+                )
+        self._on_cost_evaluation(stats)
+        return continue_training
+
+    def _on_cost_evaluation(self, cost_stats: dict[str, Any] | None) -> None:
+        """Called after each evaluation with its cost statistics (None without costs); for subclasses."""
+
+    def _on_step(self) -> bool:
+        if self.between_rollouts or not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+            return True
+        return self.evaluate()
+
+    def _on_training_start(self) -> None:
+        self._next_eval = self.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        if self.between_rollouts and self.num_timesteps >= self._next_eval:
+            self.evaluate()
+            while self._next_eval <= self.num_timesteps:
+                self._next_eval += self.eval_freq

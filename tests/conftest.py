@@ -18,3 +18,23 @@ def _seed_everything():
     np.random.seed(0)
     th.manual_seed(0)
     yield
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cache_dir(tmp_path_factory):
+    """Generated XML goes to a fresh folder, not the user's cache (sb3_grcpo.envs.morphology.cache_dir)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SB3_GRCPO_CACHE", str(tmp_path_factory.mktemp("xml_cache")))
+        yield
+
+
+@pytest.fixture
+def mujoco_warnings():
+    """The messages of MuJoCo's warnings during the test, collected instead of printed and appended to ./MUJOCO_LOG.TXT."""
+    import mujoco
+
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    yield messages
+    mujoco.set_mju_user_warning(previous)

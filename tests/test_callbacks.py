@@ -1,17 +1,18 @@
 """Phase 1 (ReferenceCostCallback) on a toy env whose episode costs and lengths are known."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from toy_envs import ScheduledCostEnv
 
 from sb3_grcpo.common import callbacks as callbacks_module
 from sb3_grcpo.common.callbacks import (
     Phase1Result,
     ReferenceCostCallback,
+    ReferenceLearner,
     ReferenceRollouts,
     collect_reference_episodes,
     frozen_vec_normalize,
@@ -25,48 +26,6 @@ COSTS = (3, 0, 5, 2, 7, 1, 4, 6)
 LENGTHS = (5, None, 6, 4, None, 3, 7, None)
 
 
-class ScheduledCostEnv(gym.Env):
-    """
-    Episodes follow a fixed schedule of costs and lengths, starting at ``offset``. An episode only
-    counts once it takes a step, so resets without steps (SB3's ``_setup_learn``) do not consume one.
-    The observation is [t / 10, episode index / 10], so VecNormalize's statistics move when updated.
-    """
-
-    metadata = {"render_modes": []}
-
-    def __init__(self, offset: int = 0, report_cost: bool = True, nan_cost: bool = False, leg_scale: float | None = None):
-        self.offset = offset
-        self.report_cost = report_cost
-        self.nan_cost = nan_cost
-        if leg_scale is not None:
-            self.leg_scale = leg_scale
-        self.observation_space = spaces.Box(-10.0, 10.0, shape=(2,), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.episodes_started = 0
-        self._t = 0
-        self._episode = offset
-
-    def _obs(self) -> np.ndarray:
-        return np.array([self._t / 10.0, (self.offset + self.episodes_started) / 10.0], dtype=np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self._t = 0
-        return self._obs(), {}
-
-    def step(self, action):
-        if self._t == 0:
-            self._episode = (self.offset + self.episodes_started) % len(COSTS)
-            self.episodes_started += 1
-        self._t += 1
-        info = {}
-        if self.report_cost:
-            info["cost"] = float("nan") if self.nan_cost else float(self._t <= COSTS[self._episode])
-        length = LENGTHS[self._episode]
-        terminated = length is not None and self._t >= length
-        return self._obs(), float(action[0]), terminated, False, info
-
-
 def _expected(episode: int) -> tuple[int, int, bool]:
     """(cost, length, time-out) of scheduled episode ``episode``."""
     index = episode % len(COSTS)
@@ -75,7 +34,10 @@ def _expected(episode: int) -> tuple[int, int, bool]:
 
 
 def _make_env(n_envs: int = 1, **kwargs) -> DummyVecEnv:
-    return DummyVecEnv([lambda i=i: TimeLimit(ScheduledCostEnv(offset=3 * i, **kwargs), TIME_LIMIT) for i in range(n_envs)])
+    def make(offset: int) -> TimeLimit:
+        return TimeLimit(ScheduledCostEnv(LENGTHS, COSTS, offset=offset, max_action=1.0, **kwargs), TIME_LIMIT)
+
+    return DummyVecEnv([lambda i=i: make(3 * i) for i in range(n_envs)])
 
 
 def _ppo(env, n_steps: int = 16) -> PPO:
@@ -211,7 +173,7 @@ def test_missing_cost_raises_naming_tiltcost():
 
 
 def test_nan_cost_raises():
-    env = _make_env(nan_cost=True)
+    env = _make_env(cost_value=float("nan"))
     with pytest.raises(ValueError, match="non-finite"):
         collect_reference_episodes(_ppo(env).policy, env, 2)
 
@@ -222,16 +184,16 @@ def test_bad_arguments_raise():
     env = _make_env()
     policy = _ppo(env).policy
     with pytest.raises(TypeError, match="VecEnv"):
-        collect_reference_episodes(policy, TimeLimit(ScheduledCostEnv(), TIME_LIMIT), 2)
+        collect_reference_episodes(policy, TimeLimit(ScheduledCostEnv(LENGTHS, COSTS), TIME_LIMIT), 2)
     with pytest.raises(RuntimeError, match="max_steps"):
         collect_reference_episodes(policy, env, 5, max_steps=10)
 
 
-def test_leg_scale_comes_from_the_env_and_deltas_from_the_model(tmp_path):
+def test_leg_scale_comes_from_the_env_and_deltas_from_the_callback(tmp_path):
     env = _make_env(leg_scale=1.2)
     model = _ppo(env)
-    model.delta_min, model.delta_target, model.delta_max = 0.0, 0.4, 0.8
-    callback = ReferenceCostCallback(4, plot_path=tmp_path / "risk.png")
+    deltas = {"delta_min": 0.0, "delta_target": 0.4, "delta_max": 0.8}
+    callback = ReferenceCostCallback(4, plot_path=tmp_path / "risk.png", deltas=deltas)
     # delta_min = 0 lies outside h_psi's range: its limit is the bracket end, far below every reference cost.
     with pytest.warns(UserWarning, match="below the smallest reference cost"), pytest.warns(RuntimeWarning, match="outside"):
         _start_phase1(model, callback)
@@ -243,25 +205,42 @@ def test_leg_scale_comes_from_the_env_and_deltas_from_the_model(tmp_path):
 
 
 def test_install_reference_is_called_and_phase1_done_skips():
-    class ModelWithReference(PPO):
-        installed: list = []
+    class ModelWithReference(PPO, ReferenceLearner):
+        phase1_done = False
 
         def install_reference(self, result):
             self.installed.append(result)
+            self.obs_at_install = self._last_obs
             self.phase1_done = True
 
     env = _make_env()
     model = ModelWithReference(
         "MlpPolicy", env, n_steps=16, batch_size=16, n_epochs=1, policy_kwargs={"net_arch": [8]}, seed=0
     )
+    model.installed = []
     callback = ReferenceCostCallback(3, leg_scale=0.8)
     _start_phase1(model, callback)
     assert model.installed == [callback.result]
+    # A ReferenceLearner restarts its own rollouts: the callback leaves its state alone.
+    assert model._last_obs is model.obs_at_install
     # A fresh callback on a model that already has its reference does nothing.
     again = ReferenceCostCallback(3, leg_scale=0.8)
     started = env.get_attr("episodes_started")
     _start_phase1(model, again)
     assert again.result is None and env.get_attr("episodes_started") == started
+
+
+def test_a_duck_typed_install_reference_is_not_called():
+    class LooksLikeALearner(PPO):
+        def install_reference(self, result):
+            raise AssertionError("only a ReferenceLearner is handed Phase 1's result")
+
+    env = _make_env()
+    model = LooksLikeALearner("MlpPolicy", env, n_steps=16, batch_size=16, policy_kwargs={"net_arch": [4]}, seed=1)
+    callback = ReferenceCostCallback(3, leg_scale=1.0)
+    _start_phase1(model, callback)
+    assert callback.result is not None
+    np.testing.assert_array_equal(model._last_obs[:, 0], [0.0])  # restarted by restart_rollouts
 
 
 def test_reference_policy_other_than_the_model():
@@ -281,7 +260,7 @@ def test_reference_policy_other_than_the_model():
 
 class _OneDimensional(ScheduledCostEnv):
     def __init__(self):
-        super().__init__()
+        super().__init__(LENGTHS, COSTS)
         self.observation_space = spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
 
     def _obs(self) -> np.ndarray:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import configparser
 import functools
 import multiprocessing
 import os
 import pickle
+import re
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import gymnasium as gym
 import mujoco
@@ -19,26 +23,26 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_grcpo  # noqa: F401  (registers the ids)
 from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS, TiltCost, env_id, make_morphology_env, morphology, register_envs
-from sb3_grcpo.envs.morphology import HIP_BODIES, LEG_SCALE_RANGE, lowest_point, scaled_xml_path, stock_xml_path
+from sb3_grcpo.envs.morphology import (
+    HIP_BODIES,
+    LEG_SCALE_RANGE,
+    lowest_point,
+    replace_settotalmass,
+    scaled_xml_path,
+    stock_xml_path,
+)
 
 ROBOT_VERSIONS = [(robot, version) for robot in ROBOTS for version in VERSIONS]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cache_dir(tmp_path_factory):
-    """Generated XML goes to a fresh folder, not the user's cache."""
-    old = os.environ.get("SB3_GRCPO_CACHE")
-    os.environ["SB3_GRCPO_CACHE"] = str(tmp_path_factory.mktemp("xml_cache"))
-    yield
-    if old is None:
-        os.environ.pop("SB3_GRCPO_CACHE")
-    else:
-        os.environ["SB3_GRCPO_CACHE"] = old
 
 
 def _compile(path) -> tuple[mujoco.MjModel, mujoco.MjData]:
     model = mujoco.MjModel.from_xml_path(str(path))
     return model, mujoco.MjData(model)
+
+
+def _compile_stock(robot: str, version: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """The stock body: the stock XML, or for HalfCheetah the same without the deprecated settotalmass."""
+    return _compile(scaled_xml_path(robot, version, 1.0))
 
 
 def _subtree_bodies(model: mujoco.MjModel, root: int) -> list[int]:
@@ -74,7 +78,7 @@ def _random_qpos(model: mujoco.MjModel, rng: np.random.Generator) -> np.ndarray:
 @pytest.mark.parametrize("leg_scale", [0.8, 1.2])
 @pytest.mark.parametrize("robot,version", ROBOT_VERSIONS)
 def test_leg_segments_scale_exactly(robot, version, leg_scale):
-    stock, _ = _compile(stock_xml_path(robot, version))
+    stock, _ = _compile_stock(robot, version)
     scaled, _ = _compile(scaled_xml_path(robot, version, leg_scale))
     assert (stock.nbody, stock.ngeom, stock.njnt, stock.nq, stock.nu) == (
         scaled.nbody,
@@ -117,7 +121,7 @@ def test_leg_segments_scale_exactly(robot, version, leg_scale):
 @pytest.mark.parametrize("robot,version", ROBOT_VERSIONS)
 def test_limb_points_scale_about_the_hip_in_random_poses(robot, version):
     leg_scale = 1.2 if robot != "Ant" else 0.8
-    stock, stock_data = _compile(stock_xml_path(robot, version))
+    stock, stock_data = _compile_stock(robot, version)
     scaled, scaled_data = _compile(scaled_xml_path(robot, version, leg_scale))
     rng = np.random.default_rng(0)
     for _ in range(10):
@@ -141,7 +145,7 @@ def test_limb_points_scale_about_the_hip_in_random_poses(robot, version):
 @pytest.mark.parametrize("leg_scale", [0.8, 1.2])
 @pytest.mark.parametrize("robot,version", ROBOT_VERSIONS)
 def test_robot_starts_on_the_floor(robot, version, leg_scale):
-    stock, stock_data = _compile(stock_xml_path(robot, version))
+    stock, stock_data = _compile_stock(robot, version)
     scaled, scaled_data = _compile(scaled_xml_path(robot, version, leg_scale))
     mujoco.mj_kinematics(stock, stock_data)
     mujoco.mj_kinematics(scaled, scaled_data)
@@ -186,12 +190,89 @@ def test_spawn_heights_match_the_measured_values():
     assert torso_z("Ant", 1.2) == pytest.approx(0.75)
 
 
+# --- masses --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("leg_scale", [0.5, 0.8, 1.0, 1.2, 1.5])
+def test_halfcheetah_masses_are_those_settotalmass_gave(version, leg_scale, mujoco_warnings):
+    """The density that replaces settotalmass="14" gives every body the mass and inertia settotalmass gave it."""
+    path = scaled_xml_path("HalfCheetah", version, leg_scale)
+    assert path != stock_xml_path("HalfCheetah", version) and "settotalmass" not in path.read_text()
+    model, _ = _compile(path)
+    assert mujoco_warnings == []
+    assert mujoco.mj_getTotalmass(model) == pytest.approx(14.0, abs=1e-9)
+
+    # The build before this change: the same XML with the stock settotalmass="14" instead of the density.
+    root = ET.parse(path).getroot()
+    assert float(root.find("default/geom").attrib.pop("density")) != 1000.0
+    from_densities = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+    root.find("compiler").set("settotalmass", "14")
+    references = {}
+    try:
+        references["settotalmass"] = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+    except ValueError as error:  # a MuJoCo release without the attribute: only the replacement it advises
+        assert "settotalmass" in str(error)
+    else:  # deprecated: MuJoCo warned (into the fixture, not the console and MUJOCO_LOG.TXT)
+        assert mujoco_warnings and all("settotalmass" in message for message in mujoco_warnings)
+    # What MuJoCo's deprecation message advises instead: mj_setTotalmass on the model with the stock density.
+    mujoco.mj_setTotalmass(from_densities, 14.0)
+    references["mj_setTotalmass"] = from_densities
+    for reference in references.values():
+        np.testing.assert_allclose(model.body_mass, reference.body_mass, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(model.body_inertia, reference.body_inertia, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(model.body_pos, reference.body_pos)
+        np.testing.assert_array_equal(model.geom_size, reference.geom_size)
+
+
+def _two_geom_model(compiler: str = "", box: str = "") -> str:
+    """A body with a sphere and a box; ``compiler`` and ``box`` are extra attributes."""
+    return (
+        f"<mujoco><compiler {compiler}/><worldbody><body>"
+        f'<geom size="0.1"/><geom type="box" size=".1 .2 .3" pos="1 0 0" {box}/>'
+        "</body></worldbody></mujoco>"
+    )
+
+
+def test_replace_settotalmass_on_other_models():
+    plain = mujoco.MjModel.from_xml_string(_two_geom_model())
+    # no <default>: one is added; the total is the one asked for, in the proportions of the volumes
+    root = ET.fromstring(_two_geom_model(compiler='settotalmass="2.5"'))
+    replace_settotalmass(root)
+    assert root.find("compiler").attrib == {} and root.find("default/geom").get("density") is not None
+    scaled = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+    np.testing.assert_allclose(scaled.body_mass, plain.body_mass * 2.5 / mujoco.mj_getTotalmass(plain), rtol=1e-12)
+    # without the attribute: untouched
+    root = ET.fromstring(_two_geom_model())
+    replace_settotalmass(root)
+    assert ET.tostring(root, encoding="unicode") == ET.tostring(ET.fromstring(_two_geom_model()), encoding="unicode")
+    # a mass of its own cannot follow one density: an error, the model left as it was
+    explicit = ET.fromstring(_two_geom_model(compiler='settotalmass="2"', box='mass="1"'))
+    with pytest.raises(ValueError, match="set their own mass"):
+        replace_settotalmass(explicit)
+    assert explicit.find("compiler").get("settotalmass") == "2"
+
+
+def test_every_variant_builds_without_mujoco_warnings(tmp_path, monkeypatch, mujoco_warnings):
+    monkeypatch.setenv("SB3_GRCPO_CACHE", str(tmp_path))  # generate every XML here, inside the capture
+    for robot, version in ROBOT_VERSIONS:
+        for variant in VARIANT_SCALES:
+            env = gym.make(env_id(robot, variant, version))
+            env.reset(seed=0)
+            env.step(env.action_space.sample())
+            env.close()
+    assert mujoco_warnings == []
+
+
 # --- envs ----------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("robot,version", ROBOT_VERSIONS)
-def test_variants_keep_the_stock_spaces(robot, version):
+def test_variants_keep_the_stock_spaces(robot, version, mujoco_warnings):
     stock = gym.make(f"{robot}-{version}")
+    # Gymnasium's own HalfCheetah XML sets the deprecated settotalmass; the variants must not
+    assert all("settotalmass" in message for message in mujoco_warnings)
+    mujoco_warnings.clear()
     for variant, leg_scale in VARIANT_SCALES.items():
         env = gym.make(env_id(robot, variant, version))
         assert env.observation_space == stock.observation_space
@@ -202,6 +283,7 @@ def test_variants_keep_the_stock_spaces(robot, version):
         obs, _ = env.reset(seed=0)
         assert obs.shape == stock.observation_space.shape
         env.close()
+    assert mujoco_warnings == []
 
 
 @pytest.mark.parametrize("robot,version", ROBOT_VERSIONS)
@@ -236,6 +318,27 @@ def test_import_registers_without_building_anything(tmp_path):
     env = {**os.environ, "SB3_GRCPO_CACHE": str(tmp_path)}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
     assert list(tmp_path.iterdir()) == []
+
+
+#: Packages of the extras (setup.cfg) that the core (the algorithms, the envs, evaluation) must not import.
+EXTRAS_ONLY = ("rl_zoo3", "optuna", "pandas", "matplotlib", "seaborn")
+
+
+def test_core_imports_none_of_the_extras():
+    code = (
+        "import sys\n"
+        "import sb3_grcpo\n"
+        "from sb3_grcpo import GRPCPO, PCPO\n"
+        "import sb3_grcpo.common.callbacks, sb3_grcpo.envs.morphology, sb3_grcpo.envs.tilt, sb3_grcpo.evaluation\n"
+        f"print(sorted(name for name in {EXTRAS_ONLY!r} if name in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)
+    assert result.stdout.strip() == "[]", f"the core imports {result.stdout.strip()}: import them lazily"
+    setup_cfg = configparser.ConfigParser()
+    setup_cfg.read(Path(__file__).resolve().parents[1] / "setup.cfg")
+    core = [re.split(r"[<>=!\[ ;]", line.strip())[0] for line in setup_cfg["options"]["install_requires"].split("\n")]
+    core = [name.lower().replace("-", "_") for name in core if name]
+    assert "torch" in core and not set(core) & {*EXTRAS_ONLY, "requests", "tensorboard", "rich", "tqdm"}
 
 
 def test_make_morphology_env_is_the_registered_env():

@@ -2,46 +2,18 @@
 
 from __future__ import annotations
 
-import os
-
 import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from toy_envs import ScheduledCostEnv
 
 import sb3_grcpo  # noqa: F401  (registers the ids)
 from sb3_grcpo.envs.__main__ import ConstantActionPolicy
 from sb3_grcpo.evaluation import evaluate_with_cost
 
 REWARD_PER_STEP = 2.0  # the toy's reward is the action, and the model always acts 2.0
-
-
-class ScheduledCostEnv(gym.Env):
-    """Episode k (counting resets) lasts ``lengths[k]`` steps; its first ``violations[k]`` steps cost 1.
-
-    The reward of a step is the action's first entry.
-    """
-
-    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
-    action_space = gym.spaces.Box(-10.0, 10.0, (1,), np.float32)
-
-    def __init__(self, lengths, violations, report_cost=True, cost_value=1.0):
-        self.lengths, self.violations = list(lengths), list(violations)
-        self.report_cost, self.cost_value = report_cost, cost_value
-        self.episode, self.t = -1, 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.episode, self.t = self.episode + 1, 0
-        return np.zeros(1, np.float32), {}
-
-    def step(self, action):
-        k = self.episode % len(self.lengths)
-        cost = self.cost_value if self.t < self.violations[k] else 0.0
-        self.t += 1
-        info = {"cost": cost} if self.report_cost else {}
-        return np.full(1, self.t, np.float32), float(action[0]), self.t >= self.lengths[k], False, info
 
 
 class ConstantModel:
@@ -110,7 +82,7 @@ def test_vec_normalize_reports_raw_rewards_and_keeps_its_statistics(monitor, tra
     assert vec_env.normalize_reward(np.array([REWARD_PER_STEP]))[0] != pytest.approx(REWARD_PER_STEP)
     vec_env.training = training
     count, ret_var = vec_env.obs_rms.count, vec_env.ret_rms.var.copy()
-    vec_env.venv.envs[0].unwrapped.episode = -1  # evaluate_policy's reset starts the schedule again
+    vec_env.venv.envs[0].unwrapped.episodes_started = 0  # the next episode starts the schedule again
 
     stats = evaluate_with_cost(ConstantModel(), vec_env, n_eval_episodes=4)
     _check_single_env_stats(stats)
@@ -159,14 +131,3 @@ def test_non_binary_costs_give_the_mean_cost_per_step():
     assert stats["episode_costs"] == [1.0, 1.0, 1.0]
     assert stats["step_violation_rate"] == pytest.approx(3.0 / 12)
     assert stats["violation_rate"] == 1.0
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cache_dir(tmp_path_factory):
-    old = os.environ.get("SB3_GRCPO_CACHE")
-    os.environ["SB3_GRCPO_CACHE"] = str(tmp_path_factory.mktemp("xml_cache"))
-    yield
-    if old is None:
-        os.environ.pop("SB3_GRCPO_CACHE")
-    else:
-        os.environ["SB3_GRCPO_CACHE"] = old

@@ -8,7 +8,8 @@ then ablate) on Hopper-LongLeg with 1000-step cells, n_steps 256 and 2-episode e
 from __future__ import annotations
 
 import json
-import socket
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -18,12 +19,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from filelock import FileLock, Timeout
 
-from sb3_grcpo.experiments.cells import Experiment, claim_cell, is_finished, train_cell
+from sb3_grcpo.common.hyperparams import safe_eval_kwargs
+from sb3_grcpo.experiments.cells import LOCK_FILE, Cell, Experiment, claim_cell, is_finished, source_cell, train_cell
 from sb3_grcpo.experiments.cli import main
-from sb3_grcpo.experiments.config import method_settings, parse_overrides, safe_eval_kwargs
+from sb3_grcpo.experiments.config import method_settings, parse_overrides
 from sb3_grcpo.experiments.grid import make_storage, run_worker, study_name
 from sb3_grcpo.experiments.report import format_mean_std
+from sb3_grcpo.experiments.report.claims import claims, load_paper_figures
+from sb3_grcpo.experiments.report.tables import ablation_cells
 
 BUDGET = 1000
 TINY = [
@@ -121,11 +126,16 @@ def test_report_tables_match_their_csv(results):
     _, out, _ = results
     cells = pd.read_csv(out / "cells.csv")
     table = pd.read_csv(out / "compare_table.csv")
-    lines = [line for line in (out / "compare_table.md").read_text().splitlines() if line.startswith("| HopperLongLeg")]
-    header = (out / "compare_table.md").read_text().splitlines()[0].strip("| ").split(" | ")
+    markdown = (out / "compare_table.md").read_text().splitlines()
+
+    def split(line: str) -> list[str]:
+        return [value.strip() for value in line.strip().strip("|").split("|")]
+
+    lines = [line for line in markdown if line.startswith("| HopperLongLeg")]
+    header = split(markdown[0])
     assert len(lines) == len(table) == 3
     for line, (_, row) in zip(lines, table.iterrows(), strict=True):
-        values = dict(zip(header, line.strip("| ").split(" | "), strict=True))
+        values = dict(zip(header, split(line), strict=True))
         assert values["method"] == row["method"]
         # the CSV holds the seed statistics of cells.csv, the markdown formats exactly those numbers
         cell = cells[(cells["env"] == row["env"]) & (cells["method"] == row["method"])]
@@ -246,25 +256,48 @@ def test_grid_workers_share_the_cells(tmp_path):
     assert len({worker for _, worker in cells.log}) == 2  # and both workers took cells
 
 
+#: A grid worker that takes a trial and the lock of its cell, says which cell, and waits to be killed.
+KILLED_WORKER = """
+import sys, time
+from pathlib import Path
+import optuna
+from sb3_grcpo.experiments.cells import claim_cell
+from sb3_grcpo.experiments.grid import make_storage, study_name
+root, ids = Path(sys.argv[1]), sys.argv[2].split(",")
+sampler = optuna.samplers.GridSampler({"cell": ids}, seed=0)
+storage = make_storage(str(root / "optuna.journal"))
+study = optuna.create_study(study_name=study_name("test", ids), storage=storage, sampler=sampler, load_if_exists=True)
+trial = study.ask()
+cell = trial.suggest_categorical("cell", ids)
+with claim_cell(root / cell, lambda: False):
+    print(cell, flush=True)
+    time.sleep(600)
+"""
+
+
 def test_grid_resumes_a_killed_worker_and_a_failed_cell(tmp_path):
     import optuna
+    from optuna.trial import TrialState
 
     ids = ["c0", "c1", "c2"]
-    # what a worker killed mid-cell leaves: a RUNNING trial (owned by a pid that is gone) and the cell's lock
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    storage = make_storage(str(tmp_path / "optuna.journal"))
-    study = optuna.create_study(
-        study_name=study_name("test", ids), storage=storage, sampler=optuna.samplers.GridSampler({"cell": ids}, seed=0)
+    # a worker killed mid-cell leaves its trial RUNNING and its cell's lock file behind
+    worker = subprocess.Popen(
+        [sys.executable, "-c", KILLED_WORKER, str(tmp_path), ",".join(ids)], stdout=subprocess.PIPE, text=True
     )
-    trial = study.ask()
-    trial.set_user_attr("owner", f"{socket.gethostname()}:{dead.pid}")
-    killed = trial.suggest_categorical("cell", ids)
-    (tmp_path / killed).mkdir()
-    (tmp_path / killed / ".lock").write_text(f"{socket.gethostname()}:{dead.pid}")
+    try:
+        killed = worker.stdout.readline().strip()
+        assert killed in ids
+        with pytest.raises(Timeout):  # held while the worker lives
+            FileLock(tmp_path / killed / LOCK_FILE).acquire(timeout=0.1)
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+    assert (tmp_path / killed / LOCK_FILE).is_file()
     cells = _Cells(tmp_path)
     _worker(cells, ids)
-    assert sorted(cell for cell, _ in cells.log) == ids and all(cells.finished(c) for c in ids)
+    assert sorted(cell for cell, _ in cells.log) == ids and all(cells.finished(c) for c in ids)  # the killed cell too
+    study = optuna.load_study(study_name=study_name("test", ids), storage=make_storage(str(tmp_path / "optuna.journal")))
+    assert [t.params["cell"] for t in study.get_trials(states=(TrialState.RUNNING,))] == [killed]  # the dead one
     # a cell that raised fails its worker; the next invocation runs it again (and only it)
     failed_root = tmp_path / "failed"
     failed_root.mkdir()
@@ -276,9 +309,45 @@ def test_grid_resumes_a_killed_worker_and_a_failed_cell(tmp_path):
     assert len(again.log) == len(set(again.log))
 
 
-def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
-    from sb3_grcpo.experiments.report import ablation_cells
+def test_a_claimed_cell_is_waited_for_not_run_twice(tmp_path):
+    folder, done = tmp_path / "cell", tmp_path / "cell.done"
+    claims_seen: list[bool] = []
 
+    def first() -> None:
+        with claim_cell(folder, done.is_file, poll_seconds=0.05) as mine:
+            claims_seen.append(mine)
+            time.sleep(0.5)
+            done.write_text("ok")
+
+    holder = threading.Thread(target=first)
+    holder.start()
+    while not claims_seen:
+        time.sleep(0.01)
+    start = time.perf_counter()
+    with claim_cell(folder, done.is_file, poll_seconds=0.05) as mine:
+        assert not mine and done.is_file()  # waited for the holder, then found the cell finished
+    assert time.perf_counter() - start >= 0.3
+    holder.join()
+    with claim_cell(folder, done.is_file) as mine:
+        assert not mine  # a finished cell is not claimed at all
+    assert claims_seen == [True]
+
+
+def test_a_cell_id_is_its_folder():
+    cell = Cell.parse("train/HopperLongLeg-v4/pcpo_source_quantile/seed12")
+    assert cell == train_cell("HopperLongLeg-v4", "pcpo_source_quantile", 12) == Cell.of(cell)
+    assert (cell.kind, cell.env, cell.method, cell.seed) == ("train", "HopperLongLeg-v4", "pcpo_source_quantile", 12)
+    assert str(cell) == cell.id == "train/HopperLongLeg-v4/pcpo_source_quantile/seed12"
+    assert Path("runs") / cell == Path("runs/train/HopperLongLeg-v4/pcpo_source_quantile/seed12")
+    assert source_cell("Walker2d", 0).id == "source/Walker2dTilt-v4/ppo/seed0"
+    for bad in ("train/HopperLongLeg-v4/ppo", "train/HopperLongLeg-v4/ppo/0", "train/HopperLongLeg-v4/ppo/seedx"):
+        with pytest.raises(ValueError, match="Malformed cell id"):
+            Cell.parse(bad)
+    with pytest.raises(ValueError, match="Unknown cell kind 'eval'"):
+        Cell.parse("eval/HopperLongLeg-v4/ppo/seed0")
+
+
+def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
     rows = [("grpcpo", 0), ("grpcpo", 1), ("grpcpo_no_risk_net", 0), ("ppo", 0)]
     cells = pd.DataFrame([{"kind": "train", "env": ENV, "method": m, "seed": s} for m, s in rows])
     kept = ablation_cells(cells)
@@ -286,8 +355,6 @@ def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
 
 
 def test_claims_quote_each_robots_own_figures():
-    from sb3_grcpo.experiments.report import _claims
-
     metrics = {
         f"{prefix}_{name}_mean": value
         for prefix in ("eval", "train")
@@ -300,8 +367,43 @@ def test_claims_quote_each_robots_own_figures():
             for m, r in (("ppo", 80.0), ("pcpo", 100.0), ("grpcpo", 100.0))
         ]
     )
-    lines = _claims(zero, compare, pd.DataFrame())
+    lines = claims(zero, compare, pd.DataFrame())
     text = "\n".join(lines)
     assert "nan" not in text and "paper not reported" in text  # Walker2d's rewards are "unavailable" in the paper
     assert "Walker2d reward 13.7% above PPO from scratch (V.C.1): GRPCPO 100.0 vs PPO 80.0 (+25%)" in text
     assert "Walker2d reward comparable to PCPO from scratch" in text and "Hopper" not in text
+
+
+def test_the_papers_figures_are_read_from_the_shipped_data_file():
+    paper = load_paper_figures()
+    assert paper.table_i[("Hopper", "ShortLeg")] == {"cost": 155.90, "reward": 999.56}
+    assert paper.grpcpo_cost[("Walker2d", "LongLeg")] == 0.825 and ("Walker2d", "LongLeg") not in paper.reward_improvement_pct
+    bodies = {
+        (robot, variant) for robot in ("Ant", "HalfCheetah", "Hopper", "Walker2d") for variant in ("ShortLeg", "LongLeg")
+    }
+    assert set(paper.table_i) == set(paper.grpcpo_cost) == set(paper.baseline_claims) == bodies
+    assert all(set(methods) == {"ppo", "pcpo"} for methods in paper.baseline_claims.values())
+    assert list(paper.ablation_reward_change_pct) == ["grpcpo_no_risk_net", "grpcpo_fixed_threshold", "grpcpo_random_init"]
+    assert paper.ppo_violation_rate_pct == (12.3, 28.7) and len(paper.errata) == 2
+    # the claims quote whatever the data file says
+    text = Path(__file__).parents[1].joinpath("sb3_grcpo/experiments/report/paper_figures.yml").read_text()
+    changed = load_paper_figures(text.replace("[12.3, 28.7]", "[10, 20.5]"))
+    compare = pd.DataFrame(
+        [{"env": ENV, "method": "ppo", "eval_violation_rate_mean": 0.5, "eval_step_violation_rate_mean": 0.1}]
+    )
+    assert "violates in 10%-20.5% of episodes" in claims(pd.DataFrame(), compare, pd.DataFrame(), changed)[0]
+
+
+def test_plotting_leaves_the_matplotlib_backend_alone(tmp_path):
+    script = f"""
+import matplotlib, pandas as pd
+from pathlib import Path
+from sb3_grcpo.experiments.report.figures import REWARD_PANELS, plot_grid
+evals = pd.DataFrame({{"env": "E", "method": "ppo", "seed": 0, "timesteps": [0, 10], "mean_reward": [1.0, 2.0]}})
+trains = pd.DataFrame({{"env": "E", "method": "ppo", "seed": 0, "timesteps": [5, 10], "reward": [1.0, 3.0]}})
+plot_grid(Path({str(tmp_path)!r}) / "f.png", ["E"], ["ppo"], REWARD_PANELS, evals, trains, 10, "t")
+print(matplotlib.get_backend())
+"""
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    printed = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True).stdout
+    assert printed.split() == ["svg"] and (tmp_path / "f.png").read_bytes().startswith(b"\x89PNG")

@@ -172,7 +172,7 @@ def test_env_without_cost_is_refused_at_first_step():
 
 def test_nan_cost_is_refused():
     model = PCPO("MlpPolicy", make_env(n_envs=1, nan_cost=True), n_steps=8, batch_size=8)
-    with pytest.raises(ValueError, match="non-finite cost"):
+    with pytest.raises(ValueError, match="non-finite"):
         model.learn(8)
 
 

@@ -3,7 +3,13 @@ import pytest
 import torch as th
 
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, per_step_violation
-from sb3_grcpo.common.projection import pcpo_projection, projection_is_active, quadratic_kl, trpo_step_size
+from sb3_grcpo.common.projection import (
+    pcpo_projection,
+    projection_is_active,
+    quadratic_kl,
+    solve_fisher_system,
+    trpo_step_size,
+)
 
 TARGET_KL = 0.01
 
@@ -90,3 +96,43 @@ def test_absolute_constraint_puts_b_on_the_per_step_scale():
         AbsoluteCostConstraint(-1.0)
     with pytest.raises(ValueError, match="cost_limit"):
         AbsoluteCostConstraint(float(np.nan))
+
+
+def fisher_like_system(n_params: int = 5000, rank: int = 256, damping: float = 0.1, seed: int = 0):
+    """A damped low-rank H = J^T J + damping I with a decaying spectrum (as a policy's Fisher), and its exact inverse."""
+    gen = th.Generator().manual_seed(seed)
+    scales = 30.0 * th.arange(1, rank + 1, dtype=th.float32) ** -1.0
+    jac = th.randn(rank, n_params, generator=gen) * scales[:, None] / n_params**0.5
+    jac64 = jac.double()
+    inner = damping * th.eye(rank, dtype=th.float64) + jac64 @ jac64.T
+
+    def hvp(v: th.Tensor) -> th.Tensor:
+        return jac.T @ (jac @ v) + damping * v
+
+    def exact_solve(v: th.Tensor) -> th.Tensor:  # Woodbury
+        v64 = v.double()
+        return ((v64 - jac64.T @ th.linalg.solve(inner, jac64 @ v64)) / damping).float()
+
+    return hvp, exact_solve, gen
+
+
+@pytest.mark.parametrize("norm", [1e-4, 1e-5])
+def test_fisher_solve_is_as_accurate_for_a_small_right_hand_side(norm):
+    """A rare cost makes |a| small: H^-1 a must not drown in the solver's absolute tolerance and random start."""
+    hvp, exact_solve, gen = fisher_like_system()
+    direction = th.randn(5000, generator=gen)
+    direction /= direction.norm()
+    th.manual_seed(0)
+
+    def relative_error(v: th.Tensor) -> float:
+        solution = solve_fisher_system(hvp, v, max_iter=15)
+        return float((solution - exact_solve(v)).norm() / exact_solve(v).norm())
+
+    unit_error = relative_error(direction)
+    assert unit_error < 0.1
+    assert relative_error(norm * direction) < 1.5 * unit_error + 1e-3
+
+
+def test_fisher_solve_of_zero_is_zero():
+    hvp, _, _ = fisher_like_system(n_params=50, rank=5)
+    assert th.equal(solve_fisher_system(hvp, th.zeros(50)), th.zeros(50))

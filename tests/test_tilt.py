@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -11,20 +9,10 @@ import pytest
 
 import sb3_grcpo  # noqa: F401  (registers the ids)
 from sb3_grcpo.envs import ROBOTS, VERSIONS, TiltCost, env_id
+from sb3_grcpo.envs.morphology import scaled_xml_path
 from sb3_grcpo.envs.tilt import quaternion_tilt_cos
 
 ROBOT_VERSIONS = [(robot, version) for robot in ROBOTS for version in VERSIONS]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cache_dir(tmp_path_factory):
-    old = os.environ.get("SB3_GRCPO_CACHE")
-    os.environ["SB3_GRCPO_CACHE"] = str(tmp_path_factory.mktemp("xml_cache"))
-    yield
-    if old is None:
-        os.environ.pop("SB3_GRCPO_CACHE")
-    else:
-        os.environ["SB3_GRCPO_CACHE"] = old
 
 
 def _tilt_wrapper(env: gym.Env) -> TiltCost:
@@ -118,7 +106,9 @@ def test_cos_min_override_and_stock_envs():
     _, _, _, _, info = env.step(env.action_space.sample())
     assert info["tilt_cos"] == pytest.approx(_torso_zz(env.unwrapped.model, env.unwrapped.data.qpos), abs=1e-9)
     assert TiltCost(gym.make("Walker2d-v4")).cos_min == 0.90
-    assert TiltCost(gym.make("HalfCheetah-v5")).cos_min == 0.90
+    # (the stock HalfCheetah on the same body without Gymnasium's deprecated settotalmass)
+    stock_cheetah = gym.make("HalfCheetah-v5", xml_file=str(scaled_xml_path("HalfCheetah", "v5", 1.0)))
+    assert TiltCost(stock_cheetah).cos_min == 0.90
     assert TiltCost(gym.make("Ant-v4")).cos_min == 0.95
 
 

@@ -26,10 +26,13 @@ import pytest
 import yaml
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
+from sb3_grcpo.common.hyperparams import check_hyperparameter_names
+from sb3_grcpo.common.source import resolve_source as resolve_checkpoint
 from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS
+from sb3_grcpo.envs.registration import source_env_id
 from zoo_plugin import callbacks, plot_cost, registration, samplers
 from zoo_plugin.errors import ZooConfigError
-from zoo_plugin.sources import resolve_source, source_env_id
+from zoo_plugin.sources import resolve_source
 
 REPO = Path(__file__).resolve().parents[1]
 ALL_IDS = [f"{robot}{variant}-{version}" for robot in ROBOTS for variant in VARIANT_SCALES for version in VERSIONS]
@@ -138,7 +141,7 @@ print(json.dumps({
     "same_classes": ALGOS["pcpo"] is sb3_grcpo.PCPO and ALGOS["grpcpo"] is sb3_grcpo.GRPCPO,
     "samplers": sorted(set(HYPERPARAMS_SAMPLER) & {"pcpo", "grpcpo"}),
     "converters": sorted(set(HYPERPARAMS_CONVERTER) & {"pcpo", "grpcpo"}),
-    "callbacks": [exp_manager.EvalCallback.__name__, exp_manager.TrialEvalCallback.__name__],
+    "callbacks": [exp_manager.EvalCallback.__module__, exp_manager.TrialEvalCallback.__module__],
     "env": "HopperShortLeg-v4" in gym.registry,
     "loader": type(rl_zoo3.__spec__.loader).__name__,
 }))
@@ -148,7 +151,8 @@ print(json.dumps({
     assert report["hooked"] == 1 and report["after"] == 0  # one-shot
     assert report["algos"] == {"pcpo": "PCPO", "grpcpo": "GRPCPO"} and report["same_classes"]
     assert report["samplers"] == report["converters"] == ["grpcpo", "pcpo"]
-    assert report["callbacks"] == ["CostEvalCallback", "CostTrialEvalCallback"]
+    # the evaluation callbacks are bound when a manager reads its hyperparameters (test_reading_...)
+    assert report["callbacks"] == ["stable_baselines3.common.callbacks", "rl_zoo3.callbacks"]
     assert report["env"]
     assert report["loader"] != "_RegisterAfterExec"  # rl_zoo3 keeps its own loader
 
@@ -210,10 +214,9 @@ def test_hyperparameter_files_cover_every_id_with_the_paper_settings():
         assert (grpcpo["delta_target"], grpcpo["alpha"], grpcpo["delta_min"], grpcpo["delta_max"]) == (0.5, 0.02, 0.1, 0.9)
     assert source_env_id("Walker2dLongLeg-v5") == "Walker2dTilt-v5"
     # every key the zoo hands to the constructor is one the constructor takes
-    for algo in ("pcpo", "grpcpo"):
-        algo_class = getattr(sb3_grcpo, algo.upper())
+    for algo in ("ppo", "pcpo", "grpcpo"):
         for env_id in [*ALL_IDS, "default"] if algo == "pcpo" else ALL_IDS:
-            registration.check_hyperparameter_names(algo, algo_class, files[algo][env_id], f"{algo}.yml")
+            check_hyperparameter_names(algo, files[algo][env_id], f"{algo}.yml")
 
 
 def test_resolve_source_takes_the_latest_run_and_its_vecnormalize(tmp_path):
@@ -223,8 +226,8 @@ def test_resolve_source_takes_the_latest_run_and_its_vecnormalize(tmp_path):
     make_source_run(logs, "HopperTilt-v5", 7)  # another id: not a candidate
     resolved = resolve_source("{log_folder}/ppo/HopperTilt-v4_latest", "HopperShortLeg-v4", str(logs))
     run_folder = logs / "ppo" / "HopperTilt-v4_10"
-    assert resolved.model_path == str(run_folder / "HopperTilt-v4.zip")
-    assert resolved.vec_normalize_path == str(run_folder / "HopperTilt-v4" / "vecnormalize.pkl")
+    assert resolved.model_path == run_folder / "HopperTilt-v4.zip"
+    assert resolved.vec_normalize_path == run_folder / "HopperTilt-v4" / "vecnormalize.pkl"
     assert resolved.normalized
     # a run folder, a zip, a zip without its suffix
     for given in (
@@ -233,12 +236,22 @@ def test_resolve_source_takes_the_latest_run_and_its_vecnormalize(tmp_path):
         logs / "ppo/HopperTilt-v4_2/HopperTilt-v4",
     ):
         resolved = resolve_source(str(given), "HopperShortLeg-v4", str(logs))
-        assert resolved.model_path.endswith("HopperTilt-v4_2/HopperTilt-v4.zip")
-        assert resolved.vec_normalize_path.endswith("HopperTilt-v4_2/HopperTilt-v4/vecnormalize.pkl")
+        assert resolved.model_path == logs / "ppo/HopperTilt-v4_2/HopperTilt-v4.zip"
+        assert resolved.vec_normalize_path == logs / "ppo/HopperTilt-v4_2/HopperTilt-v4/vecnormalize.pkl"
+    # the zoo's best_model.zip shares the run's {env}/ statistics
+    (logs / "ppo/HopperTilt-v4_2/best_model.zip").write_bytes(b"")
+    assert (
+        resolve_source(str(logs / "ppo/HopperTilt-v4_2"), "HopperShortLeg-v4", str(logs)).model_path.name
+        == "HopperTilt-v4.zip"
+    )
+    best = resolve_source(str(logs / "ppo/HopperTilt-v4_2/best_model.zip"), "HopperShortLeg-v4", str(logs))
+    assert best.vec_normalize_path == logs / "ppo/HopperTilt-v4_2/HopperTilt-v4/vecnormalize.pkl" and best.normalized
     plain = make_source_run(logs, "HopperTilt-v4", 11, normalized=False)
     resolved = resolve_source("{log_folder}/ppo/HopperTilt-v4_latest", "HopperShortLeg-v4", str(logs))
-    assert resolved.model_path == str(plain / "HopperTilt-v4.zip") and resolved.vec_normalize_path is None
+    assert resolved.model_path == plain / "HopperTilt-v4.zip" and resolved.vec_normalize_path is None
     assert not resolved.normalized
+    # the package's own resolver (PCPO/GRPCPO, sb3-grcpo) gives the same checkpoint: the zoo layer only expands
+    assert resolve_checkpoint(plain) == resolved
 
 
 def test_resolve_source_errors_name_the_key_and_the_command_that_makes_the_source(tmp_path):
@@ -251,7 +264,7 @@ def test_resolve_source_errors_name_the_key_and_the_command_that_makes_the_sourc
         resolve_source(None, "HopperShortLeg-v4", "my_logs")
     empty_run = tmp_path / "logs/ppo/HopperTilt-v4_3"
     (empty_run / "HopperTilt-v4").mkdir(parents=True)
-    with pytest.raises(ZooConfigError, match=r"has no model: expected .*HopperTilt-v4_3/HopperTilt-v4\.zip") as error:
+    with pytest.raises(ZooConfigError, match=r"no single model zip: expected .*HopperTilt-v4_3/HopperTilt-v4\.zip") as error:
         resolve_source("{log_folder}/ppo/HopperTilt-v4_latest", "HopperShortLeg-v4", str(tmp_path / "logs"))
     assert "`source`" in str(error.value) and "-f " in str(error.value)
 
@@ -268,35 +281,156 @@ def test_prepare_resolves_source_before_the_model_and_checks_normalisation(tmp_p
         "tuning_cost_budget": 5.0,
     }
     saved = dict(sorted(hyperparams.items()))
-    registration._prepare(manager, hyperparams, saved)
+    objective = registration.prepare(manager, hyperparams, saved)
     assert hyperparams["source"] == saved["source"] == str(run_folder / "HopperTilt-v4.zip")
     assert (
         hyperparams["vec_normalize_path"] == saved["vec_normalize_path"] == str(run_folder / "HopperTilt-v4/vecnormalize.pkl")
     )
-    assert "tuning_cost_budget" not in hyperparams and callbacks.OBJECTIVE.cost_budget == 5.0
+    assert "tuning_cost_budget" not in hyperparams and objective == callbacks.CostObjective(cost_budget=5.0)
     assert list(saved) == sorted(saved)  # config.yml stays sorted, with the concrete paths
     with pytest.raises(ZooConfigError, match=r"`normalize: False`.*normalize:True"):
-        registration._prepare(manager, {"source": str(run_folder), "normalize": False, "n_timesteps": 1}, {})
+        registration.prepare(manager, {"source": str(run_folder), "normalize": False, "n_timesteps": 1}, {})
     with pytest.raises(
         ZooConfigError, match=r"Unknown grpcpo hyperparameter\(s\) `delta_targt` \(did you mean `delta_target`\?\)"
     ):
-        registration._prepare(manager, {"source": str(run_folder), "normalize": True, "delta_targt": 0.3}, {})
+        registration.prepare(manager, {"source": str(run_folder), "normalize": True, "delta_targt": 0.3}, {})
     with pytest.raises(ZooConfigError, match=r"`seed` \(--seed\)"):
-        registration._prepare(fake_manager("pcpo", "HopperShortLeg-v4", str(logs)), {"seed": 3}, {})
+        registration.prepare(fake_manager("pcpo", "HopperShortLeg-v4", str(logs)), {"seed": 3}, {})
     with pytest.raises(ZooConfigError, match="tuning_cost_penalty"):
-        registration._prepare(manager, {"tuning_cost_penalty": -1.0}, {})
+        registration.prepare(manager, {"tuning_cost_penalty": -1.0}, {})
     # PCPO may fine-tune a source (same conventions); GRPCPO's random-init ablation has only reference_source
     pcpo = {"source": "{log_folder}/ppo/HopperTilt-v4_latest", "normalize": True}
-    registration._prepare(fake_manager("pcpo", "HopperShortLeg-v4", str(logs)), pcpo, {})
+    registration.prepare(fake_manager("pcpo", "HopperShortLeg-v4", str(logs)), pcpo, {})
     assert pcpo["source"] == str(run_folder / "HopperTilt-v4.zip") and pcpo["vec_normalize_path"].endswith("vecnormalize.pkl")
     ablation = {"source": None, "reference_source": str(run_folder), "normalize": True}
-    registration._prepare(manager, ablation, {})
+    registration.prepare(manager, ablation, {})
     assert ablation["source"] is None and ablation["reference_source"] == str(run_folder / "HopperTilt-v4.zip")
     # continuing a grpcpo run (-i) needs no source: everything is in the zip
     continued = {"source": "{log_folder}/ppo/missing_latest", "normalize": True}
-    registration._prepare(fake_manager("grpcpo", "HopperShortLeg-v4", str(logs), continue_training=True), continued, {})
+    registration.prepare(fake_manager("grpcpo", "HopperShortLeg-v4", str(logs), continue_training=True), continued, {})
     assert "source" not in continued
-    callbacks.OBJECTIVE = callbacks.CostObjective()
+
+
+def test_env_ids_have_one_parser_shared_by_the_zoo_and_the_runner():
+    from sb3_grcpo.envs.registration import env_id, parse_env_id
+    from sb3_grcpo.experiments.config import split_env_id
+
+    for variant_id in ALL_IDS:
+        robot, variant, version = parse_env_id(variant_id)
+        assert env_id(robot, variant, version) == variant_id
+        assert source_env_id(variant_id) == env_id(robot, "Tilt", version)
+    assert split_env_id("Walker2dLongLeg-v4") == ("Walker2d", "LongLeg")
+    for foreign in ("Hopper-v4", "HopperShortLeg-v3", "HopperShort-v4", "CartPole-v1", "HopperShortLeg"):
+        with pytest.raises(ValueError, match="Unknown env id"):
+            parse_env_id(foreign)
+    with pytest.raises(ValueError, match="v4 ids"):
+        split_env_id("HopperLongLeg-v5")  # the evaluation's ids are v4
+    from zoo_plugin.sources import source_command
+
+    assert source_command("CartPole-v1") == "python -m rl_zoo3.train --algo ppo --env <the source env id>"
+
+
+def test_the_core_loader_imports_without_rl_zoo3_and_optuna(tmp_path):
+    code = """
+import sys
+sys.modules["rl_zoo3"] = sys.modules["optuna"] = None  # an import of either fails
+from sb3_grcpo.common.hyperparams import hyperparams_folder, load_settings
+from sb3_grcpo.common.source import resolve_source
+settings = load_settings("grpcpo", "HopperShortLeg-v4")
+print(hyperparams_folder(), settings.kwargs["delta_target"], settings.normalize, "source" in settings.kwargs)
+"""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = run(["-c", code], tmp_path, env).stdout.strip().splitlines()[-1]
+    assert out == f"{REPO / 'hyperparams'} 0.5 {{}} False"  # the repository's files first (a checkout)
+
+
+def test_an_entry_with_keys_only_the_zoo_applies_is_refused_outside_the_zoo(tmp_path):
+    from sb3_grcpo.common.hyperparams import load_settings
+
+    entry = {"n_envs": 2, "normalize": "dict(norm_reward=False)", "n_steps": 64, "policy_kwargs": "dict(net_arch=[8])"}
+    (tmp_path / "pcpo.yml").write_text(yaml.dump({"default": entry, "HopperTilt-v4": {**entry, "frame_stack": 4}}))
+    settings = load_settings("pcpo", "HopperShortLeg-v4", tmp_path)
+    assert (settings.n_envs, settings.normalize, settings.kwargs) == (
+        2,
+        {"norm_reward": False},
+        {"n_steps": 64, "policy_kwargs": {"net_arch": [8]}},
+    )
+    with pytest.raises(ValueError, match=r"\['frame_stack'\] .*only the RL Zoo applies"):
+        load_settings("pcpo", "HopperTilt-v4", tmp_path)
+    (tmp_path / "ppo.yml").write_text(yaml.dump({"default": {"n_step": 64}}))
+    with pytest.raises(ValueError, match=r"`n_step` \(did you mean `n_steps`\?\)"):
+        load_settings("ppo", "HopperTilt-v4", tmp_path)
+
+
+def test_reading_hyperparameters_uses_ours_unless_conf_and_binds_the_cost_callbacks(tmp_path, monkeypatch):
+    """Patches 1 and 2 of zoo_plugin.registration, in process."""
+    import argparse
+
+    import rl_zoo3.exp_manager as exp_manager
+
+    registration.register()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(exp_manager, "EvalCallback", exp_manager.EvalCallback)  # restored after the test
+    monkeypatch.setattr(exp_manager, "TrialEvalCallback", exp_manager.TrialEvalCallback)
+
+    def manager(algo: str, env_id: str, **kwargs) -> exp_manager.ExperimentManager:
+        return exp_manager.ExperimentManager(argparse.Namespace(), algo, env_id, "logs", verbose=0, **kwargs)
+
+    pcpo = manager("pcpo", "HopperShortLeg-v4", hyperparams={"tuning_cost_budget": 3.0})
+    hyperparams, _ = pcpo.read_hyperparameters()
+    assert pcpo.config == str(REPO / "hyperparams/pcpo.yml") and "tuning_cost_budget" not in hyperparams
+    assert exp_manager.EvalCallback is callbacks.CostEvalCallback
+    study = optuna.create_study(direction="maximize")
+    trial_callback = exp_manager.TrialEvalCallback(_eval_env(tmp_path), study.ask(), eval_freq=1)
+    assert isinstance(trial_callback, callbacks.CostTrialEvalCallback)
+    assert trial_callback.objective == callbacks.CostObjective(cost_budget=3.0)  # this run's, bound by the read
+
+    ours = manager("ppo", "HopperTilt-v4")  # the source policies: our ppo.yml
+    ours.read_hyperparameters()
+    assert ours.config == str(REPO / "hyperparams/ppo.yml")
+    zoo = manager("ppo", "CartPole-v1")  # other ids: the zoo's own file
+    zoo.read_hyperparameters()
+    assert Path(zoo.config).parent.name == "hyperparams" and Path(zoo.config).parent.parent != REPO
+    conf = tmp_path / "mine.yml"  # -conf always wins, and a missing entry names the fix
+    conf.write_text(yaml.dump({"HopperTilt-v4": {"n_timesteps": 10, "policy": "MlpPolicy"}}))
+    with pytest.raises(ZooConfigError, match=r"no pcpo hyperparameters for HopperShortLeg-v4.*`HopperShortLeg-v4:`"):
+        manager("pcpo", "HopperShortLeg-v4", config=str(conf)).read_hyperparameters()
+
+
+def test_excepthook_prints_only_a_config_error_message_and_passes_the_rest_on(capsys, monkeypatch):
+    """Patch 3 of zoo_plugin.registration."""
+    seen = []
+    hook = registration.excepthook(lambda *exc_info: seen.append(exc_info[0]))
+    hook(ZooConfigError, ZooConfigError("set `source`"), None)
+    assert capsys.readouterr().err == "\nerror (sb3-grcpo): set `source`\n" and seen == []
+    hook(KeyError, KeyError("x"), None)
+    monkeypatch.setenv("SB3_GRCPO_TRACEBACK", "1")
+    hook(ZooConfigError, ZooConfigError("set `source`"), None)
+    assert seen == [KeyError, ZooConfigError]
+
+
+def test_zoo_plugin_has_no_import_cycle():
+    import ast
+
+    modules = {path.stem: path for path in (REPO / "zoo_plugin").glob("*.py")}
+    imports: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):  # every import, function-level ones included
+            if isinstance(node, ast.ImportFrom) and node.module:
+                targets = [node.module, *(f"{node.module}.{alias.name}" for alias in node.names)]
+            elif isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            else:
+                continue
+            found |= {t.split(".")[1] for t in targets if t.startswith("zoo_plugin.") and t.split(".")[1] in modules}
+        imports[name] = found - {name}
+
+    def reaches(start: str, target: str, seen: set[str]) -> bool:
+        return any(n == target or (n not in seen and reaches(n, target, seen | {n})) for n in imports[start])
+
+    assert imports["registration"] >= {"callbacks", "sources", "samplers", "errors"}  # the parse sees them
+    assert [name for name in modules if reaches(name, name, set())] == []
 
 
 def test_samplers_draw_within_the_documented_ranges_under_constructor_names():
@@ -354,7 +488,7 @@ def test_cost_eval_callback_sums_info_cost_per_episode_like_the_monitor(tmp_path
     np.testing.assert_allclose(log["results"][0], monitor["r"].to_numpy(), rtol=1e-5)
     assert monitor["episode_cost"].sum() > 0  # a random Hopper tilts: the comparison is not 0 == 0
     stats = callback.last_cost_stats
-    assert stats["episode_cost"] == pytest.approx(monitor["episode_cost"].mean())
+    assert stats["mean_cost"] == pytest.approx(monitor["episode_cost"].mean())
     assert stats["violation_rate"] == pytest.approx((monitor["episode_cost"] > 0).mean())
     assert stats["step_violation_rate"] == pytest.approx(monitor["episode_cost"].sum() / monitor["l"].sum())
     assert callback.last_mean_reward == pytest.approx(monitor["r"].mean(), rel=1e-5)  # plain reward outside a trial
@@ -369,15 +503,12 @@ def test_trial_callback_scores_pcpo_by_the_penalised_objective_and_stores_user_a
         "MlpPolicy", gym.make("HopperShortLeg-v4"), n_steps=64, batch_size=32, seed=0, policy_kwargs={"net_arch": [8]}
     )
     model.set_logger(configure(None, []))
-    callbacks.OBJECTIVE = callbacks.CostObjective(cost_budget=0.0, cost_penalty=10.0)
-    try:
-        callback = callbacks.CostTrialEvalCallback(
-            _eval_env(tmp_path), trial, n_eval_episodes=3, eval_freq=1, deterministic=False
-        )
-        callback.init_callback(model)
-        callback.on_step()
-    finally:
-        callbacks.OBJECTIVE = callbacks.CostObjective()
+    objective = callbacks.CostObjective(cost_budget=0.0, cost_penalty=10.0)
+    callback = callbacks.CostTrialEvalCallback(
+        _eval_env(tmp_path), trial, n_eval_episodes=3, eval_freq=1, deterministic=False, objective=objective
+    )
+    callback.init_callback(model)
+    callback.on_step()
     attrs = study.trials[0].user_attrs
     assert {"reward", "episode_cost", "violation_rate", "step_violation_rate", "score", "worker"} <= set(attrs)
     assert attrs["episode_cost"] > 0

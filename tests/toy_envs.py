@@ -42,6 +42,72 @@ class ConstrainedBanditEnv(gym.Env):
         return self._obs(), a, False, self._t >= self.horizon, info
 
 
+class ScheduledCostEnv(gym.Env):
+    """
+    Episodes follow a fixed schedule of lengths and costs, starting at episode ``offset`` and repeating.
+
+    Episode k lasts ``lengths[k]`` steps (terminated; None: until a ``TimeLimit`` around the env truncates
+    it) and costs ``cost_value`` on each of its first ``costs[k]`` steps. An episode only counts once it takes
+    a step, so resets without steps (SB3's ``_setup_learn``, an evaluation's reset) do not consume one. The
+    reward of a step is the action's first entry; the observation is [t / 10, episode index / 10], so
+    VecNormalize's statistics move when updated.
+
+    :param lengths: length of each episode of the schedule (None: no termination)
+    :param costs: number of costly steps at the start of each episode of the schedule
+    :param offset: schedule index of the first episode
+    :param report_cost: whether steps set ``info["cost"]``
+    :param cost_value: cost of a costly step
+    :param max_action: actions lie in [-max_action, max_action]
+    :param leg_scale: when given, exposed as ``env.leg_scale`` (as the morphology envs do)
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        lengths,
+        costs,
+        offset: int = 0,
+        report_cost: bool = True,
+        cost_value: float = 1.0,
+        max_action: float = 10.0,
+        leg_scale: float | None = None,
+    ):
+        if len(lengths) != len(costs):
+            raise ValueError(f"lengths and costs must describe the same episodes, got {len(lengths)} and {len(costs)}.")
+        self.lengths, self.costs = list(lengths), list(costs)
+        self.offset = offset
+        self.report_cost = report_cost
+        self.cost_value = cost_value
+        if leg_scale is not None:
+            self.leg_scale = leg_scale
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-max_action, max_action, shape=(1,), dtype=np.float32)
+        self.episodes_started = 0
+        self._t = 0
+        self._episode = offset % len(self.lengths)
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self._t / 10.0, (self.offset + self.episodes_started) / 10.0], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        if self._t == 0:
+            self._episode = (self.offset + self.episodes_started) % len(self.lengths)
+            self.episodes_started += 1
+        self._t += 1
+        info = {}
+        if self.report_cost:
+            info["cost"] = self.cost_value if self._t <= self.costs[self._episode] else 0.0
+        length = self.lengths[self._episode]
+        terminated = length is not None and self._t >= length
+        return self._obs(), float(action[0]), terminated, False, info
+
+
 def stochastic_episode_costs(model, env, n_steps: int = 500) -> tuple[float, float]:
     """Mean episode cost and reward of ``model``'s stochastic policy over the episodes that end in ``n_steps`` steps."""
     obs = env.reset()

@@ -11,12 +11,27 @@ This module stays import-light: it is imported at interpreter start by the ``.pt
 
 from __future__ import annotations
 
-__all__ = ["register"]
+__all__ = ["register", "run_zoo_command"]
 
 
 def register() -> None:
-    """Register pcpo/grpcpo, their samplers, converters, default hyperparameter files and the
-    cost-aware evaluation callbacks into rl_zoo3 (idempotent). See :mod:`zoo_plugin.registration`."""
+    """Register pcpo/grpcpo and their samplers and converters into rl_zoo3, and patch its hyperparameter
+    reading (default files, checks, sources, cost-aware evaluation callbacks); idempotent. Each patch and
+    the zoo function it stands in for: :mod:`zoo_plugin.registration`."""
     from zoo_plugin.registration import register as _register
 
     _register()
+
+
+def run_zoo_command(command: str) -> None:
+    """Run the zoo's ``python -m rl_zoo3.{command}`` (``train`` or ``enjoy``, same arguments) with pcpo/grpcpo
+    registered, on one torch thread unless ``--num-threads`` says otherwise (faster on CPU, see SPEC speed facts)."""
+    import importlib
+    import sys
+
+    import torch as th
+
+    if "--num-threads" not in sys.argv:
+        th.set_num_threads(1)
+    register()
+    getattr(importlib.import_module(f"rl_zoo3.{command}"), command)()

@@ -113,7 +113,3 @@ def install() -> None:
 
 def uninstall() -> None:
     sys.meta_path[:] = [finder for finder in sys.meta_path if not isinstance(finder, RLZooImportHook)]
-
-
-def is_installed() -> bool:
-    return any(isinstance(finder, RLZooImportHook) for finder in sys.meta_path)

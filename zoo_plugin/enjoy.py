@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
-import sys
+from zoo_plugin import run_zoo_command
 
 
 def main() -> None:
-    import torch as th
-
-    if "--num-threads" not in sys.argv:
-        th.set_num_threads(1)
-    import zoo_plugin
-
-    zoo_plugin.register()
-    from rl_zoo3.enjoy import enjoy
-
-    enjoy()
+    run_zoo_command("enjoy")
 
 
 if __name__ == "__main__":

@@ -1,174 +1,106 @@
 """``register()``: put pcpo and grpcpo into rl_zoo3 2.9.
 
-What it changes, all in place (rl_zoo3's modules hold these objects by reference, so rebinding the
-dicts would miss ``train.py``'s ``from rl_zoo3.utils import ALGOS``):
+rl_zoo3 has no plugin interface, so this changes a few of its objects. The registries are filled in place
+(rl_zoo3's modules hold these dicts by reference: rebinding them would miss ``train.py``'s
+``from rl_zoo3.utils import ALGOS``), which is how the zoo's own code adds algorithms:
 
 - ``rl_zoo3.utils.ALGOS``: ``pcpo`` -> :class:`sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`sb3_grcpo.GRPCPO`
   (importing sb3_grcpo registers the ``{Robot}{ShortLeg,LongLeg,Tilt}-v{4,5}`` env ids);
-- ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``: our samplers;
-- ``rl_zoo3.exp_manager.EvalCallback`` / ``TrialEvalCallback``: cost-aware subclasses
-  (identical behaviour on envs without ``info["cost"]``);
-- ``ExperimentManager.read_hyperparameters`` is wrapped: without ``-conf``, pcpo/grpcpo (and ppo on
-  this package's env ids) read this package's ``hyperparams/{algo}.yml``; for pcpo/grpcpo the keys are
-  checked against the constructor, GRPCPO's ``source`` is resolved to a concrete checkpoint
-  (:mod:`zoo_plugin.sources`) and the ``tuning_*`` keys set the ``-optimize`` objective — all before
-  a model or env is built;
-- ``sys.excepthook``: a :class:`~zoo_plugin.errors.ZooConfigError` reaching the top prints its
-  message without a traceback.
+- ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``: our samplers.
+
+The patches, each standing in for one zoo function (tests/test_zoo.py covers each):
+
+1. ``ExperimentManager.read_hyperparameters`` is wrapped (:func:`read_hyperparameters`). The zoo reads
+   ``-conf`` or else only its own ``hyperparams/{algo}.yml``, and has no hook between reading the
+   hyperparameters and building the model. Before the zoo's reader: without ``-conf``, pcpo/grpcpo (and ppo
+   on this package's env ids) read this package's files (:func:`sb3_grcpo.common.hyperparams.hyperparams_folder`).
+   After it, before any model or env is built: the keys of pcpo/grpcpo are checked against the constructor,
+   ``source`` / ``reference_source`` are resolved to concrete checkpoints (:mod:`zoo_plugin.sources`), and
+   the ``tuning_*`` keys become the run's :class:`~zoo_plugin.callbacks.CostObjective`.
+2. ``rl_zoo3.exp_manager.EvalCallback`` / ``TrialEvalCallback``, the module names that
+   ``ExperimentManager.create_callbacks`` and ``ExperimentManager.objective`` build their evaluation
+   callbacks from, are bound to the cost-aware ones (:func:`install_callbacks`) when a manager reads its
+   hyperparameters; the trial callback with that run's objective (a closure, not a module global). The
+   hyperparameters' ``callback:`` key cannot do this: it adds callbacks, while the zoo's trial value is its
+   own TrialEvalCallback's ``last_mean_reward`` and ``evaluations.npz`` is its EvalCallback's.
+3. ``sys.excepthook`` (Python's, not the zoo's): a :class:`~zoo_plugin.errors.ZooConfigError` reaching the top
+   of ``python -m rl_zoo3.train`` prints its message without a traceback; any other exception goes to the
+   previous hook. The zoo's ``train()`` catches nothing, so there is no zoo function to stand in for.
 """
 
 from __future__ import annotations
 
-import difflib
-import inspect
+import functools
 import os
 import sys
-from functools import wraps
-from pathlib import Path
 from typing import Any
 
-import yaml
-
+from sb3_grcpo.common.hyperparams import (
+    SOURCE_KEYS,
+    TUNING_KEYS,
+    algo_class,
+    check_hyperparameter_names,
+    hyperparams_file,
+    read_entries,
+)
 from zoo_plugin.errors import ZooConfigError
 
 OUR_ALGOS = ("pcpo", "grpcpo")
-# Keys ExperimentManager consumes itself before calling the constructor (rl_zoo3 2.9.2,
-# ExperimentManager._preprocess_hyperparams); everything else goes to ALGOS[algo](**hyperparams).
-ZOO_KEYS = frozenset(
-    {
-        "n_timesteps",
-        "n_envs",
-        "normalize",
-        "env_kwargs",
-        "monitor_kwargs",
-        "frame_stack",
-        "env_wrapper",
-        "vec_env_wrapper",
-        "callback",
-    }
-)
-# Arguments ExperimentManager passes to the constructor itself (from the command line).
-ZOO_ARGUMENTS = {"env": "--env", "tensorboard_log": "-tb", "seed": "--seed", "verbose": "--verbose", "device": "--device"}
-# Keys the plugin takes out: the -optimize objective (zoo_plugin.callbacks.CostObjective).
-TUNING_KEYS = {"tuning_cost_budget": "cost_budget", "tuning_cost_penalty": "cost_penalty"}
-# Checkpoint hyperparameters the plugin resolves (zoo_plugin.sources): PCPO may fine-tune a source,
-# GRPCPO needs one (or a reference_source alone, the random-initialisation ablation).
-SOURCE_KEYS = {"pcpo": ("source",), "grpcpo": ("source", "reference_source")}
-
-_registered = False
-
-
-def hyperparams_folder() -> Path:
-    """Where ``ppo.yml``, ``pcpo.yml`` and ``grpcpo.yml`` are: the installed copy inside the package,
-    else the repository's ``hyperparams/`` (a source checkout), as rl_zoo3 itself looks them up."""
-    installed = Path(__file__).resolve().parent / "hyperparams"
-    return installed if installed.is_dir() else Path(__file__).resolve().parent.parent / "hyperparams"
-
-
-def default_config(algo: str) -> Path:
-    """This package's hyperparameter file for ``algo``."""
-    return hyperparams_folder() / f"{algo}.yml"
-
-
-def _load_yaml(path: str | Path) -> dict[str, Any]:
-    with open(path) as file:
-        return yaml.safe_load(file) or {}
-
-
-def constructor_parameters(algo_class: type) -> set[str]:
-    """Keyword names ``algo_class(...)`` accepts, following ``**kwargs`` up the MRO."""
-    names: set[str] = set()
-    for klass in algo_class.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        parameters = inspect.signature(init).parameters.values()
-        names |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-        if not any(p.kind == p.VAR_KEYWORD for p in parameters):
-            break
-    return {name for name in names if name != "self" and not name.startswith("_")}
-
-
-def check_hyperparameter_names(algo: str, algo_class: type, hyperparams: dict[str, Any], config: str) -> None:
-    """Raise a :class:`ZooConfigError` for keys neither the zoo nor ``algo_class`` takes."""
-    accepted = constructor_parameters(algo_class)
-    given = set(hyperparams) - ZOO_KEYS - set(TUNING_KEYS)
-    reserved = sorted(given & set(ZOO_ARGUMENTS))
-    if reserved:
-        flags = ", ".join(f"`{key}` ({ZOO_ARGUMENTS[key]})" for key in reserved)
-        raise ZooConfigError(
-            f"{algo} hyperparameters from {config} / --hyperparams set {flags}, which the zoo passes itself: "
-            "remove them and use the command-line flag."
-        )
-    unknown = sorted(given - accepted)
-    if unknown:
-        hints = []
-        for key in unknown:
-            close = difflib.get_close_matches(key, sorted(accepted | ZOO_KEYS | set(TUNING_KEYS)), n=1)
-            hints.append(f"`{key}`" + (f" (did you mean `{close[0]}`?)" if close else ""))
-        raise ZooConfigError(
-            f"Unknown {algo} hyperparameter(s) {', '.join(hints)} from {config} / --hyperparams. "
-            f"{algo_class.__name__} takes: {', '.join(sorted(accepted - set(ZOO_ARGUMENTS)))}; "
-            f"the zoo itself takes: {', '.join(sorted(ZOO_KEYS))}; the plugin: {', '.join(sorted(TUNING_KEYS))}. "
-            "Fix or remove the key."
-        )
 
 
 def _zoo_default_config(algo: str) -> str:
+    """The file ``ExperimentManager.__init__`` falls back to without ``-conf`` (the same lookup)."""
     import rl_zoo3.exp_manager
 
-    package = Path(rl_zoo3.exp_manager.__file__).parent
-    root = package if (package / "hyperparams").is_dir() else package.parent
-    return str(root / f"hyperparams/{algo}.yml")
+    package = os.path.dirname(rl_zoo3.exp_manager.__file__)
+    root = package if os.path.isdir(os.path.join(package, "hyperparams")) else os.path.dirname(package)
+    return os.path.join(root, "hyperparams", f"{algo}.yml")
 
 
-def _use_package_hyperparams(manager: Any) -> None:
+def use_package_hyperparams(manager: Any) -> None:
     """Point the zoo's default hyperparameter file at ours for pcpo/grpcpo, and for other algos
     (ppo: the source policies) on env ids our file has an entry for. ``-conf`` always wins."""
     if os.path.abspath(manager.config) != os.path.abspath(_zoo_default_config(manager.algo)):
         return
-    ours = default_config(manager.algo)
-    if manager.algo in OUR_ALGOS or (ours.is_file() and manager.env_name.gym_id in _load_yaml(ours)):
+    ours = hyperparams_file(manager.algo)
+    if manager.algo in OUR_ALGOS or (ours.is_file() and manager.env_name.gym_id in read_entries(ours)):
         manager.config = str(ours)
 
 
-def _check_entry(manager: Any) -> None:
+def check_entry(manager: Any) -> None:
+    """The zoo's own message for a missing entry is a bare ValueError: name the file and the fix instead."""
     if not manager.config.endswith((".yml", ".yaml")) or not os.path.isfile(manager.config):
         return
-    entries = _load_yaml(manager.config)
     env_id = manager.env_name.gym_id
+    entries = read_entries(manager.config)
     if env_id not in entries and "default" not in entries:
         raise ZooConfigError(
             f"{manager.config} has no {manager.algo} hyperparameters for {env_id}. Pass `-conf my.yml` with an "
-            f"entry `{env_id}:` (copy one from {default_config(manager.algo)}; for grpcpo it needs `source:`)."
+            f"entry `{env_id}:` (copy one from {hyperparams_file(manager.algo)}; for grpcpo it needs `source:`)."
         )
 
 
-def algo_classes() -> dict[str, type]:
-    """``{"pcpo": PCPO, "grpcpo": GRPCPO}`` (importing sb3_grcpo registers the env ids)."""
-    from sb3_grcpo import GRPCPO, PCPO
+def cost_objective(hyperparams: dict[str, Any]) -> Any:
+    """Take the ``tuning_*`` keys out of ``hyperparams``: the run's :class:`~zoo_plugin.callbacks.CostObjective`."""
+    from zoo_plugin.callbacks import CostObjective
 
-    return {"pcpo": PCPO, "grpcpo": GRPCPO}
-
-
-def _prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any]) -> None:
-    from zoo_plugin import callbacks
-    from zoo_plugin.sources import resolve_source
-
-    objective = {TUNING_KEYS[key]: float(hyperparams.pop(key)) for key in list(hyperparams) if key in TUNING_KEYS}
+    fields = {TUNING_KEYS[key]: float(hyperparams.pop(key)) for key in list(hyperparams) if key in TUNING_KEYS}
     try:
-        callbacks.OBJECTIVE = callbacks.CostObjective(**objective)
+        return CostObjective(**fields)
     except ValueError as error:
         raise ZooConfigError(str(error)) from None
-    if manager.algo not in OUR_ALGOS:
-        return
-    check_hyperparameter_names(manager.algo, algo_classes()[manager.algo], hyperparams, manager.config)
+
+
+def resolve_sources(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any]) -> None:
+    """Replace pcpo/grpcpo's ``source`` / ``reference_source`` (in both dicts) by concrete checkpoints and set
+    ``vec_normalize_path`` to the statistics the env takes, checking ``normalize`` against the source run."""
+    from zoo_plugin.sources import resolve_source
+
     source_keys = SOURCE_KEYS[manager.algo]
     if manager.continue_training:  # -i: everything, the transferred weights included, is in the zip
         for key in (*source_keys, "vec_normalize_path"):
             hyperparams.pop(key, None)
         return
-
     env_id = manager.env_name.gym_id
     sources = {}
     for key in source_keys:
@@ -177,7 +109,8 @@ def _prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[
         required = manager.algo == "grpcpo" and key == "source" and hyperparams.get("reference_source") is None
         if hyperparams.get(key) is not None or required:
             sources[key] = resolve_source(hyperparams.get(key), env_id, manager.log_folder, key=key)
-    resolved: dict[str, Any] = {key: source.model_path for key, source in sources.items()}
+    # plain strings: the zoo's config.yml is a yaml.dump
+    resolved: dict[str, Any] = {key: str(source.model_path) for key, source in sources.items()}
     # the checkpoint whose VecNormalize statistics the env takes: pi_ref's (as the algorithms load it)
     stats_key = "reference_source" if "reference_source" in sources else "source"
     if stats_key not in sources:
@@ -198,7 +131,7 @@ def _prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[
                 "missing (the zoo writes it beside the model as {env}/vecnormalize.pkl). Give it with "
                 "`--hyperparams vec_normalize_path:\"'path/to/vecnormalize.pkl'\"`."
             )
-        resolved["vec_normalize_path"] = source.vec_normalize_path
+        resolved["vec_normalize_path"] = str(source.vec_normalize_path)
     if manager.verbose > 0:
         print(f"{manager.algo} source checkpoints: {resolved}")
     for target in (hyperparams, saved_hyperparams):
@@ -209,71 +142,77 @@ def _prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[
     saved_hyperparams.update(ordered)
 
 
-def _wrap_read_hyperparameters(read_hyperparameters: Any) -> Any:
-    @wraps(read_hyperparameters)
+def prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any]) -> Any:
+    """What the plugin does with the hyperparameters the zoo read, before any model or env is built.
+
+    :return: the run's :class:`~zoo_plugin.callbacks.CostObjective` (the ``tuning_*`` keys, taken out)
+    :raises ZooConfigError: on an unknown key, a missing or mismatched source, a bad objective
+    """
+    objective = cost_objective(hyperparams)
+    if manager.algo in OUR_ALGOS:
+        try:
+            check_hyperparameter_names(manager.algo, hyperparams, f"{manager.config} / --hyperparams")
+        except ValueError as error:
+            raise ZooConfigError(str(error)) from None
+        resolve_sources(manager, hyperparams, saved_hyperparams)
+    return objective
+
+
+def install_callbacks(objective: Any) -> None:
+    """Patch 2 (module docstring): ``rl_zoo3.exp_manager.EvalCallback`` -> :class:`~zoo_plugin.callbacks.CostEvalCallback`,
+    ``TrialEvalCallback`` -> :class:`~zoo_plugin.callbacks.CostTrialEvalCallback` bound to ``objective``."""
+    import rl_zoo3.exp_manager as exp_manager
+
+    from zoo_plugin.callbacks import CostEvalCallback, CostTrialEvalCallback
+
+    exp_manager.EvalCallback = CostEvalCallback  # type: ignore[misc]
+    exp_manager.TrialEvalCallback = functools.partial(CostTrialEvalCallback, objective=objective)  # type: ignore[misc]
+
+
+def read_hyperparameters(zoo_read_hyperparameters: Any) -> Any:
+    """Patch 1 (module docstring): ``ExperimentManager.read_hyperparameters`` with this package's defaults,
+    checks and source resolution around the zoo's own reader."""
+
+    @functools.wraps(zoo_read_hyperparameters)
     def wrapper(self: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-        _use_package_hyperparams(self)
+        use_package_hyperparams(self)
         if self.algo in OUR_ALGOS:
-            _check_entry(self)
-        hyperparams, saved_hyperparams = read_hyperparameters(self)
-        _prepare(self, hyperparams, saved_hyperparams)
+            check_entry(self)
+        hyperparams, saved_hyperparams = zoo_read_hyperparameters(self)
+        install_callbacks(prepare(self, hyperparams, saved_hyperparams))
         return hyperparams, saved_hyperparams
 
-    wrapper._sb3_grcpo_wrapped = True  # type: ignore[attr-defined]
+    wrapper.zoo_read_hyperparameters = zoo_read_hyperparameters  # type: ignore[attr-defined]
     return wrapper
 
 
-def _install_excepthook() -> None:
-    previous = sys.excepthook
-    if getattr(previous, "_sb3_grcpo", False):
-        return
+def excepthook(previous: Any) -> Any:
+    """Patch 3 (module docstring): ``previous`` (``sys.excepthook``) that prints a ZooConfigError's message alone
+    (set ``SB3_GRCPO_TRACEBACK=1`` for the traceback)."""
 
-    def excepthook(exc_type: type[BaseException], exc: BaseException, traceback: Any) -> None:
+    def hook(exc_type: type[BaseException], exc: BaseException, traceback: Any) -> None:
         if issubclass(exc_type, ZooConfigError) and not os.environ.get("SB3_GRCPO_TRACEBACK"):
             print(f"\nerror (sb3-grcpo): {exc}", file=sys.stderr)
             return
         previous(exc_type, exc, traceback)
 
-    excepthook._sb3_grcpo = True  # type: ignore[attr-defined]
-    sys.excepthook = excepthook
-
-
-def is_registered() -> bool:
-    return _registered
-
-
-def install_callbacks() -> None:
-    """Put the cost-aware callbacks in place of the zoo's. When ``zoo_plugin.callbacks`` is the module
-    whose import pulled in rl_zoo3 (and so ran :func:`register` half-way through), it is not complete
-    yet: it calls this itself on its last line."""
-    import rl_zoo3.exp_manager as exp_manager
-
-    module = sys.modules.get("zoo_plugin.callbacks")
-    if module is None:
-        import zoo_plugin.callbacks as module
-    if not hasattr(module, "CostTrialEvalCallback"):
-        return
-    exp_manager.EvalCallback = module.CostEvalCallback  # type: ignore[misc]
-    exp_manager.TrialEvalCallback = module.CostTrialEvalCallback  # type: ignore[misc]
+    hook.sb3_grcpo_previous = previous  # type: ignore[attr-defined]
+    return hook
 
 
 def register() -> None:
     """Register pcpo and grpcpo into rl_zoo3 (idempotent; see the module docstring)."""
-    global _registered
-    if _registered:
-        return
     import rl_zoo3.exp_manager as exp_manager
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
     from zoo_plugin.samplers import convert_params, sample_grpcpo_params, sample_pcpo_params
 
-    ALGOS.update(algo_classes())
+    ALGOS.update({algo: algo_class(algo) for algo in OUR_ALGOS})
     HYPERPARAMS_SAMPLER.update(pcpo=sample_pcpo_params, grpcpo=sample_grpcpo_params)
     HYPERPARAMS_CONVERTER.update(pcpo=convert_params, grpcpo=convert_params)
     manager = exp_manager.ExperimentManager
-    if not getattr(manager.read_hyperparameters, "_sb3_grcpo_wrapped", False):
-        manager.read_hyperparameters = _wrap_read_hyperparameters(manager.read_hyperparameters)  # type: ignore[method-assign]
-    _install_excepthook()
-    _registered = True
-    install_callbacks()
+    if not hasattr(manager.read_hyperparameters, "zoo_read_hyperparameters"):
+        manager.read_hyperparameters = read_hyperparameters(manager.read_hyperparameters)  # type: ignore[method-assign]
+    if not hasattr(sys.excepthook, "sb3_grcpo_previous"):
+        sys.excepthook = excepthook(sys.excepthook)

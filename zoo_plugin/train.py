@@ -7,20 +7,11 @@ Uses one torch thread unless ``--num-threads`` says otherwise (faster on CPU, se
 
 from __future__ import annotations
 
-import sys
+from zoo_plugin import run_zoo_command
 
 
 def main() -> None:
-    import torch as th
-
-    if "--num-threads" not in sys.argv:
-        th.set_num_threads(1)
-    import zoo_plugin
-
-    zoo_plugin.register()
-    from rl_zoo3.train import train
-
-    train()
+    run_zoo_command("train")
 
 
 if __name__ == "__main__":

@@ -4,35 +4,41 @@ its episode costs, fit the risk network h_psi on them.
 
 :func:`collect_reference_episodes` and :func:`run_reference_phase` work on any SB3 policy and VecEnv;
 :class:`ReferenceCostCallback` runs them as an SB3 callback at the start of ``learn`` (GRPCPO installs
-it itself; it also works with a plain SB3 algorithm, which then just keeps ``callback.result``).
+it itself; it also works with a plain SB3 algorithm, which then just keeps ``callback.result``). The
+callback talks to the model it runs for through :class:`ReferenceLearner` alone (GRPCPO is one).
 """
 
 import contextlib
 import math
 import warnings
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_costs
 from sb3_grcpo.common.risk import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network, plot_risk_map
 
 __all__ = [
     "Phase1Result",
     "ReferenceCostCallback",
+    "ReferenceLearner",
     "ReferenceRollouts",
     "collect_reference_episodes",
     "frozen_vec_normalize",
+    "restart_rollouts",
     "run_reference_phase",
 ]
 
 Observation = np.ndarray | dict[str, np.ndarray]
 
-# The thresholds whose cost limits Phase 1 reports when the model does not define them.
+# The thresholds whose cost limits Phase 1 reports unless it is given others (GRPCPO passes its own).
 DEFAULT_DELTAS = {"delta_min": 0.1, "delta_target": 0.5, "delta_max": 0.9}
 
 
@@ -150,42 +156,6 @@ def frozen_vec_normalize(env: VecEnv) -> Iterator[Any]:
         vec_normalize.training = was_training
 
 
-def _env_description(env: VecEnv, index: int) -> str:
-    """A readable name of the index-th sub-env for error messages."""
-    try:
-        spec = env.get_attr("spec", [index])[0]
-        if spec is not None and getattr(spec, "id", None):
-            return f"env {spec.id!r} (sub-env {index})"
-    except Exception:  # noqa: BLE001 - only for a message
-        pass
-    try:
-        return f"env {type(env.get_attr('unwrapped', [index])[0]).__name__} (sub-env {index})"
-    except Exception:  # noqa: BLE001
-        return f"sub-env {index} of {type(env).__name__}"
-
-
-def _read_cost(info: dict[str, Any], env: VecEnv, index: int) -> float:
-    """``info["cost"]`` as a finite float, or a ValueError naming the env and the fix."""
-    if "cost" not in info:
-        raise ValueError(
-            f"{_env_description(env, index)} reports no info['cost']: GRPCPO's Phase 1 needs a per-step cost "
-            "(the Safety-Gymnasium convention). Wrap the env in sb3_grcpo.envs.TiltCost, use one of the "
-            "registered ids (e.g. 'HopperShortLeg-v4'), or set info['cost'] in your env's step()."
-        )
-    try:
-        cost = float(info["cost"])
-    except (TypeError, ValueError) as error:
-        raise ValueError(
-            f"{_env_description(env, index)} reports info['cost']={info['cost']!r}, which is not a number."
-        ) from error
-    if not math.isfinite(cost):
-        raise ValueError(
-            f"{_env_description(env, index)} reports a non-finite info['cost'] ({cost}): "
-            "the per-step cost must be a finite float; check the env's cost computation."
-        )
-    return cost
-
-
 def _index_observation(observation: Observation, index: int) -> Observation:
     if isinstance(observation, dict):
         return {key: np.array(value[index]) for key, value in observation.items()}
@@ -238,16 +208,12 @@ def collect_reference_episodes(
     targets = [(n_episodes + index) // n_envs for index in range(n_envs)]
     counts = [0] * n_envs
 
-    episode_costs: list[float] = []
-    episode_lengths: list[int] = []
-    episode_rewards: list[float] = []
+    episodes: list[CostEpisode] = []
     timeouts: list[bool] = []
     terminal_observations: list[Observation | None] = []
     step_observations: list[Observation] = []
-    step_costs: list[float] = []
     current_observations: list[list[Observation]] = [[] for _ in range(n_envs)]
-    current_costs: list[list[float]] = [[] for _ in range(n_envs)]
-    current_rewards = np.zeros(n_envs, dtype=np.float64)
+    tracker = EpisodeCostTracker(n_envs, keep_step_costs=True)
 
     with frozen_vec_normalize(env) as vec_normalize:
         observation = env.reset()
@@ -267,37 +233,32 @@ def collect_reference_episodes(
             new_observation, rewards, dones, infos = env.step(actions)
             raw_rewards = vec_normalize.get_original_reward() if vec_normalize is not None else rewards
             n_steps += 1
+            costs = read_costs(infos, env)
             for index in range(n_envs):
-                cost = _read_cost(infos[index], env, index)
                 if counts[index] >= targets[index]:
                     continue
                 current_observations[index].append(_index_observation(observation, index))
-                current_costs[index].append(cost)
-                current_rewards[index] += float(raw_rewards[index])
-                if dones[index]:
+                episode = tracker.step_env(index, costs[index], bool(dones[index]), float(raw_rewards[index]))
+                if episode is not None:
+                    episodes.append(episode)
                     step_observations.extend(current_observations[index])
-                    step_costs.extend(current_costs[index])
-                    episode_costs.append(float(np.sum(current_costs[index])))
-                    episode_lengths.append(len(current_costs[index]))
-                    episode_rewards.append(float(current_rewards[index]))
                     timeouts.append(bool(infos[index].get("TimeLimit.truncated", False)))
                     terminal = infos[index].get("terminal_observation")
                     terminal_observations.append(None if terminal is None else _index_observation_single(terminal))
-                    current_observations[index], current_costs[index] = [], []
-                    current_rewards[index] = 0.0
+                    current_observations[index] = []
                     counts[index] += 1
             observation = new_observation
             episode_start = dones
 
-    lengths = np.asarray(episode_lengths, dtype=np.int64)
+    lengths = np.asarray([episode.length for episode in episodes], dtype=np.int64)
     starts = np.zeros(int(lengths.sum()), dtype=bool)
     starts[np.concatenate([[0], np.cumsum(lengths)[:-1]])] = True
     return ReferenceRollouts(
-        episode_costs=np.asarray(episode_costs, dtype=np.float64),
+        episode_costs=np.asarray([episode.cost for episode in episodes], dtype=np.float64),
         episode_lengths=lengths,
-        episode_rewards=np.asarray(episode_rewards, dtype=np.float64),
+        episode_rewards=np.asarray([episode.reward for episode in episodes], dtype=np.float64),
         observations=_stack_observations(step_observations, example),
-        costs=np.asarray(step_costs, dtype=np.float64),
+        costs=np.concatenate([episode.step_costs for episode in episodes]),  # type: ignore[misc]
         episode_starts=starts,
         timeouts=np.asarray(timeouts, dtype=bool),
         terminal_observations=terminal_observations,
@@ -370,28 +331,73 @@ def run_reference_phase(
     )
 
 
+def restart_rollouts(model: BaseAlgorithm) -> None:
+    """
+    Start ``model``'s next rollout from a fresh reset of its env, as SB3's ``_setup_learn`` does (the
+    last observation, all episode starts True, the VecNormalize's original observation). A VecNormalize
+    in the env is frozen during the reset, so its statistics do not move.
+
+    Phase 1 steps the training env between ``_setup_learn`` and the first rollout; this puts the model
+    back where SB3 expects it. :class:`ReferenceLearner` s call it from ``install_reference``; for any
+    other SB3 algorithm :class:`ReferenceCostCallback` calls it.
+
+    :param model: an SB3 algorithm with an env
+    """
+    env = model.get_env()
+    if env is None:
+        raise ValueError("The model has no env: Phase 1 needs the training env (set it with model.set_env).")
+    with frozen_vec_normalize(env) as vec_normalize:
+        model._last_obs = env.reset()  # type: ignore[assignment]
+        if vec_normalize is not None:
+            model._last_original_obs = vec_normalize.get_original_obs()  # type: ignore[assignment]
+    model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
+
+
+class ReferenceLearner(ABC):
+    """
+    What :class:`ReferenceCostCallback` asks of a model that takes Phase 1's outcome (GRPCPO is one;
+    subclass this to make another). The callback uses nothing else of the model:
+
+    - ``phase1_done``: True once the model holds its reference (the callback then does nothing);
+    - :meth:`install_reference`: take Phase 1's outcome.
+    """
+
+    #: True once the model holds its reference (Phase 1 has run, or the model was loaded after it).
+    phase1_done: bool
+
+    @abstractmethod
+    def install_reference(self, result: "Phase1Result") -> None:
+        """
+        Take Phase 1's outcome and set ``phase1_done``. Phase 1 has stepped the training env, so the
+        model must also restart its rollouts from a fresh reset (:func:`restart_rollouts` does that).
+
+        :param result: what Phase 1 measured and fitted
+        """
+
+
 class ReferenceCostCallback(BaseCallback):
     """
     GRPCPO's Phase 1 as an SB3 callback: at the start of ``learn`` (once), roll the reference policy
     in the training env for ``n_reference_episodes``, compute mu_ref and sigma_ref (eq. 8), fit h_psi
     on the rank labels (eq. 12-13) and freeze it.
 
-    Then ``model.install_reference(result)`` if the model has it (GRPCPO, which also warm-starts its
-    cost critic there); ``self.result`` holds the :class:`Phase1Result` in any case, so a plain SB3
-    algorithm works too (``PPO(...).learn(2048, callback=cb)``, then ``cb.result``). Skipped when
-    it already ran or ``model.phase1_done`` is true (a loaded GRPCPO).
+    Then, for a :class:`ReferenceLearner` (GRPCPO), ``model.install_reference(result)``: the model takes
+    the outcome (GRPCPO also warm-starts its cost critic) and restarts its rollouts. ``self.result`` holds
+    the :class:`Phase1Result` in any case, so a plain SB3 algorithm works too
+    (``PPO(...).learn(2048, callback=cb)``, then ``cb.result``); its rollouts are restarted by
+    :func:`restart_rollouts`. Skipped when it already ran or the model's ``phase1_done`` is true (a
+    loaded GRPCPO).
 
-    It leaves the env as SB3 expects (reset, ``model._last_obs`` and ``_last_episode_starts`` set
-    anew) and does not count its steps in ``model.num_timesteps``. A VecNormalize in the env is
-    frozen during Phase 1, including that final reset, so its statistics are exactly as before: pi_ref
-    sees the normalisation it was trained with. A Monitor wrapper records the reference episodes
-    like any others (in its file, not in the model's ``ep_info_buffer``).
+    Either way the env is left as SB3 expects (reset, the next rollout starting there), and Phase 1's
+    steps are not counted in ``model.num_timesteps``. A VecNormalize in the env is frozen during Phase 1,
+    including that final reset, so its statistics are exactly as before: pi_ref sees the normalisation it
+    was trained with. A Monitor wrapper records the reference episodes like any others (in its file, not
+    in the model's ``ep_info_buffer``).
 
     Logged (inside ``learn``): ``phase1/mu_ref``, ``phase1/sigma_ref``, ``phase1/median``,
     ``phase1/fit_max_error``, ``phase1/fit_iterations``, ``phase1/n_episodes``, ``phase1/ep_len_mean``,
-    ``phase1/ep_rew_mean`` and ``phase1/cost_limit_{delta_min,delta_target,delta_max}``, the cost limits
-    those thresholds stand for (read from the model's attributes of those names, else 0.1/0.5/0.9).
-    Warns when delta_min's limit lies below the smallest reference cost.
+    ``phase1/ep_rew_mean`` and ``phase1/cost_limit_{name}`` for each threshold of ``deltas``, the cost
+    limit it stands for. Warns when delta_min's limit lies below the smallest reference cost.
 
     :param n_reference_episodes: N, reference episodes (>= 2; default 30)
     :param reference_policy: pi_ref (a policy or an algorithm); None: the model's own policy
@@ -401,6 +407,8 @@ class ReferenceCostCallback(BaseCallback):
     :param deterministic: deterministic reference actions (default: sampled, as the training rollouts)
     :param max_steps: bound on the vectorised steps of the collection (None: none)
     :param plot_path: where to draw h_psi against the reference ECDF (PNG), or None
+    :param deltas: the named risk thresholds whose cost limits to report and draw (GRPCPO passes its
+        ``delta_min``, ``delta_target``, ``delta_max``); None: 0.1, 0.5 and 0.9 under those names
     :param verbose: 1: print a summary
     """
 
@@ -414,6 +422,7 @@ class ReferenceCostCallback(BaseCallback):
         deterministic: bool = False,
         max_steps: int | None = None,
         plot_path: str | Path | None = None,
+        deltas: dict[str, float] | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
@@ -431,6 +440,7 @@ class ReferenceCostCallback(BaseCallback):
         self.deterministic = deterministic
         self.max_steps = max_steps
         self.plot_path = plot_path
+        self.deltas = {name: float(delta) for name, delta in (DEFAULT_DELTAS if deltas is None else deltas).items()}
         self.result: Phase1Result | None = None
 
     def _resolve_leg_scale(self, env: VecEnv) -> float:
@@ -448,7 +458,8 @@ class ReferenceCostCallback(BaseCallback):
         return leg_scale
 
     def _on_training_start(self) -> None:
-        if self.result is not None or getattr(self.model, "phase1_done", False):
+        learner = self.model if isinstance(self.model, ReferenceLearner) else None
+        if self.result is not None or (learner is not None and learner.phase1_done):
             return
         env = self.training_env
         policy = self.reference_policy if self.reference_policy is not None else self.model.policy
@@ -458,36 +469,25 @@ class ReferenceCostCallback(BaseCallback):
                 f"The reference policy's observation space {policy_space} does not match the env's "
                 f"{env.observation_space}: pi_ref must come from a policy trained on the same observations."
             )
-        leg_scale = self._resolve_leg_scale(env)
-        deltas = {name: float(getattr(self.model, name, default)) for name, default in DEFAULT_DELTAS.items()}
-
-        with frozen_vec_normalize(env) as vec_normalize:
-            result = run_reference_phase(
-                policy,
-                env,
-                self.n_reference_episodes,
-                leg_scale=leg_scale,
-                deltas=deltas,
-                risk_network_kwargs=self.risk_network_kwargs,
-                fit_kwargs=self.fit_kwargs,
-                deterministic=self.deterministic,
-                max_steps=self.max_steps,
-            )
-            last_obs = env.reset()
-            last_original_obs = vec_normalize.get_original_obs() if vec_normalize is not None else None
-
+        result = run_reference_phase(
+            policy,
+            env,
+            self.n_reference_episodes,
+            leg_scale=self._resolve_leg_scale(env),
+            deltas=self.deltas,
+            risk_network_kwargs=self.risk_network_kwargs,
+            fit_kwargs=self.fit_kwargs,
+            deterministic=self.deterministic,
+            max_steps=self.max_steps,
+        )
         self._report(result)
         if self.plot_path is not None:
-            plot_risk_map(result.network, result.rollouts.episode_costs, self.plot_path, deltas=list(deltas.values()))
+            plot_risk_map(result.network, result.rollouts.episode_costs, self.plot_path, deltas=list(self.deltas.values()))
         self.result = result
-        install = getattr(self.model, "install_reference", None)
-        if callable(install):
-            install(result)
-
-        self.model._last_obs = last_obs  # type: ignore[assignment]
-        self.model._last_episode_starts = np.ones((env.num_envs,), dtype=bool)
-        if last_original_obs is not None:
-            self.model._last_original_obs = last_original_obs  # type: ignore[assignment]
+        if learner is not None:
+            learner.install_reference(result)
+        else:
+            restart_rollouts(self.model)
 
     def _report(self, result: Phase1Result) -> None:
         fit, rollouts = result.fit, result.rollouts
@@ -512,10 +512,8 @@ class ReferenceCostCallback(BaseCallback):
             "phase1/ep_rew_mean": float(np.mean(rollouts.episode_rewards)),
         }
         values.update({f"phase1/cost_limit_{name}": limit for name, limit in result.cost_limits.items()})
-        # The logger exists only inside learn() (it is set up by _setup_learn).
-        if getattr(self.model, "_logger", None) is not None:
-            for key, value in values.items():
-                self.logger.record(key, value)
+        for key, value in values.items():  # on_training_start runs inside learn(), after the logger's set-up
+            self.logger.record(key, value)
         if self.verbose >= 1:
             print(
                 f"Phase 1: {rollouts.n_episodes} reference episodes, cost mean {fit.mu_ref:.4g} std {fit.sigma_ref:.4g} "

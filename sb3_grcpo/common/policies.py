@@ -6,7 +6,7 @@ from functools import partial
 import numpy as np
 import torch as th
 from stable_baselines3.common.distributions import DiagGaussianDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -96,14 +96,5 @@ class CostActorCriticPolicy(ActorCriticPolicy):
         values = self.value_net(self.mlp_extractor.forward_critic(features))
         return values, self.cost_value_net(features)
 
-    def critic_parameters(self) -> list[nn.Parameter]:
-        """:return: the parameters of both critics (reward and cost), nothing of the actor."""
-        return [p for name, p in self.named_parameters() if "value" in name or name.startswith("vf_features")]
-
-
-class MultiInputCostActorCriticPolicy(CostActorCriticPolicy, MultiInputActorCriticPolicy):
-    """:class:`CostActorCriticPolicy` for Dict observation spaces (SB3's ``CombinedExtractor``)."""
-
 
 MlpPolicy = CostActorCriticPolicy
-MultiInputPolicy = MultiInputCostActorCriticPolicy

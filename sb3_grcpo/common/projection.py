@@ -1,10 +1,34 @@
 """The PCPO projection (Yang et al., "Projection-Based Constrained Policy Optimization", ICLR 2020) as pure math."""
 
 import math
+from collections.abc import Callable
 
 import torch as th
+from sb3_contrib.common.utils import conjugate_gradient_solver
 
 PROJECTIONS = ("kl", "l2")
+
+
+def solve_fisher_system(
+    hessian_vector_product: Callable[[th.Tensor], th.Tensor], rhs: th.Tensor, max_iter: int = 15
+) -> th.Tensor:
+    """
+    ``H^-1 v`` by sb3-contrib's conjugate gradient, solved for the unit vector ``v / |v|`` and rescaled.
+
+    The solver starts from ``1e-4 * randn`` and stops at an absolute squared residual of 1e-10, so
+    for a small right-hand side (a rare cost makes ``|a|`` ~1e-5) its answer is mostly that noise.
+    H v is linear in v, so solving for the unit vector and multiplying back by ``|v|`` gives the same
+    solution with a tolerance relative to ``|v|``.
+
+    :param hessian_vector_product: v -> H v (H symmetric positive definite, e.g. the damped Fisher)
+    :param rhs: v
+    :param max_iter: conjugate-gradient iterations
+    :return: the approximate solution x of ``H x = v`` (zeros when v is zero or not finite)
+    """
+    norm = float(th.linalg.vector_norm(rhs))
+    if not math.isfinite(norm) or norm == 0.0:
+        return th.zeros_like(rhs)
+    return norm * conjugate_gradient_solver(hessian_vector_product, rhs / norm, max_iter=max_iter)
 
 
 def trpo_step_size(x: th.Tensor, g: th.Tensor, target_kl: float) -> float:

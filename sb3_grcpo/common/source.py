@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -17,6 +18,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_no
 from torch import nn
 
 VEC_NORMALIZE_FILE = "vecnormalize.pkl"
+#: The hyperparameters the zoo saves beside a run's statistics (``{run}/{env}/config.yml``).
+ZOO_CONFIG_FILE = "config.yml"
 
 
 @dataclass(frozen=True)
@@ -26,56 +29,98 @@ class SourceCheckpoint:
 
     :param model_path: the SB3 zip
     :param vec_normalize_path: its ``vecnormalize.pkl`` (None when the source ran without one)
+    :param normalized: whether the source run used VecNormalize: what the zoo's ``config.yml`` beside it says,
+        else whether a ``vecnormalize.pkl`` was found (None: decide from ``vec_normalize_path``)
     """
 
     model_path: Path
     vec_normalize_path: Path | None
+    normalized: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.normalized is None:
+            object.__setattr__(self, "normalized", self.vec_normalize_path is not None)
 
 
-def _single_zip(folder: Path) -> Path | None:
-    """The model zip of a run folder: its only zip, or the zoo's final model ``{env}.zip`` in ``{env}_{id}/``."""
+def zoo_run_env(folder: Path) -> str | None:
+    """The env id of an RL Zoo run folder ``{env}_{run_id}`` (``HopperTilt-v4_3`` -> ``HopperTilt-v4``), else None."""
+    env, _, run_id = folder.name.rpartition("_")
+    return env if env and run_id.isdigit() else None
+
+
+def _folder_model(folder: Path) -> Path:
+    """The model zip of a run folder: the zoo's final model ``{env}.zip`` in ``{env}_{id}/``, else its only zip."""
+    env = zoo_run_env(folder)
+    if env is not None and (folder / f"{env}.zip").is_file():
+        return folder / f"{env}.zip"
     zips = sorted(folder.glob("*.zip"))
     if len(zips) == 1:
         return zips[0]
-    zoo_final = folder / f"{folder.name.rsplit('_', 1)[0]}.zip"
-    return zoo_final if zoo_final.is_file() else None
+    expected = f"{folder / env}.zip" if env else f"one .zip in {folder}"
+    found = f"it holds {len(zips)} .zip files: {[z.name for z in zips]}" if zips else "it holds no .zip"
+    raise FileNotFoundError(
+        f"The source folder {folder} holds no single model zip: expected {expected} (the zoo writes it when training "
+        f"ends; a run that is still training or crashed has none), but {found}. Point `source` at the PPO zip itself, "
+        "or at a run folder with one zip (e.g. the zoo's logs/ppo/HopperTilt-v4_1)."
+    )
+
+
+def _source_normalized(config_path: Path) -> bool:
+    # the zoo dumps an OrderedDict with python tags; rl_zoo3.utils.get_saved_hyperparams reads it the same way
+    with config_path.open() as file:
+        config: dict[str, Any] = yaml.load(file, Loader=yaml.UnsafeLoader) or {}
+    return bool(config.get("normalize", False))
+
+
+def _find_statistics(model_path: Path) -> SourceCheckpoint:
+    """The VecNormalize statistics beside a model: ``{run}/{stem}/`` (the zoo's ``{env}.zip`` + ``{env}/``), the run's
+    ``{env}/`` (the zoo's ``best_model.zip``), then the zip's own folder (``sb3-grcpo source`` cells)."""
+    folder = model_path.parent
+    env = zoo_run_env(folder)
+    candidates = [folder / model_path.stem, *([folder / env] if env else []), folder]
+    for stats_folder in candidates:
+        pkl, config = stats_folder / VEC_NORMALIZE_FILE, stats_folder / ZOO_CONFIG_FILE
+        if pkl.is_file() or config.is_file():
+            vec_normalize_path = pkl if pkl.is_file() else None
+            normalized = _source_normalized(config) if config.is_file() else vec_normalize_path is not None
+            return SourceCheckpoint(model_path, vec_normalize_path, normalized)
+    return SourceCheckpoint(model_path, None)
 
 
 def resolve_source(source: str | Path, vec_normalize_path: str | Path | None = None) -> SourceCheckpoint:
     """
     Locate a PPO source: a zip file, or a run folder holding the zip and (optionally) ``vecnormalize.pkl``,
-    including the RL Zoo layout ``logs/ppo/{env}_{id}/{env}.zip`` + ``{env}/vecnormalize.pkl``.
+    including the RL Zoo layout ``logs/ppo/{env}_{id}/{env}.zip`` + ``{env}/vecnormalize.pkl`` + ``{env}/config.yml``.
+    The one resolver of the package: :class:`~sb3_grcpo.PCPO` / GRPCPO, the experiment runner and the zoo plugin
+    (which first expands its ``{log_folder}`` and ``_latest`` conventions, :mod:`zoo_plugin.sources`) use it.
 
-    :param source: the zip path (".zip" may be left out) or the run folder
+    :param source: the zip path (".zip" may be left out: SB3's own convention) or the run folder
     :param vec_normalize_path: explicit VecNormalize statistics; found next to the zip when None
     :raises FileNotFoundError: when nothing loadable is there
+    :raises ValueError: when the file is not a zip
     """
     path = Path(source).expanduser()
+    if path.suffix != ".zip" and path.with_name(f"{path.name}.zip").is_file():
+        # in the zoo layout {run}/{env} is also the statistics folder beside {run}/{env}.zip, so the zip wins
+        path = path.with_name(f"{path.name}.zip")
     if path.is_dir():
-        model_path = _single_zip(path)
-        if model_path is None:
-            raise FileNotFoundError(
-                f"The source folder {path} holds no single model zip: point `source` at the PPO zip itself, "
-                "or at a run folder with one zip (e.g. the zoo's logs/ppo/HopperTilt-v4_1)."
-            )
+        model_path = _folder_model(path)
     elif path.is_file():
+        if path.suffix != ".zip" and not zipfile.is_zipfile(path):
+            raise ValueError(f"The source {path} is not a .zip model file: pass the .zip that `PPO.save` wrote.")
         model_path = path
-    elif path.with_suffix(".zip").is_file():
-        model_path = path.with_suffix(".zip")
     else:
         raise FileNotFoundError(
-            f"The source checkpoint {path} does not exist. Train one first, e.g. "
-            "`python -m rl_zoo3.train --algo ppo --env HopperTilt-v4` or `sb3-grcpo source`, and pass its zip or run folder."
+            f"The source checkpoint {path} does not exist (relative paths are relative to the current folder "
+            f"{Path.cwd()}). Train one first, e.g. `python -m rl_zoo3.train --algo ppo --env HopperTilt-v4` or "
+            "`sb3-grcpo source`, and pass its zip or run folder."
         )
     if vec_normalize_path is None:
-        folder = model_path.parent
-        candidates = [folder / VEC_NORMALIZE_FILE, folder / model_path.stem / VEC_NORMALIZE_FILE]
-        found = [c for c in candidates if c.is_file()]
-        return SourceCheckpoint(model_path, found[0] if found else None)
+        return _find_statistics(model_path)
     vec_path = Path(vec_normalize_path).expanduser()
     if not vec_path.is_file():
         raise FileNotFoundError(f"vec_normalize_path {vec_path} does not exist.")
-    return SourceCheckpoint(model_path, vec_path)
+    return SourceCheckpoint(model_path, vec_path, True)
 
 
 def read_source_data(checkpoint: SourceCheckpoint) -> dict[str, Any]:

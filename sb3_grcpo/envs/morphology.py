@@ -8,8 +8,14 @@ leg scale ``s`` (the morphology descriptor m, exposed as ``env.unwrapped.leg_sca
 ``pos`` and a capsule's half-length ``size[1]``) is multiplied by ``s``; the hip's own ``pos``,
 every radius, axis, orientation and joint range stay. Every limb point relative to the hip then
 scales by exactly ``s`` in any pose, so the limbs stay joined. Masses follow the geometry
-(``inertiafromgeom`` with the stock density), except HalfCheetah, whose XML fixes the total
-mass (``settotalmass="14"``).
+(``inertiafromgeom`` with the stock density), except HalfCheetah, whose stock XML fixes the
+total mass with ``settotalmass="14"``.
+
+**Total mass.** MuJoCo deprecated the ``settotalmass`` compiler attribute, which scales every
+body's mass and inertia by ``total / (mass from the densities)`` after compiling. The generated
+XML (for HalfCheetah at every scale, 1.0 included) drops the attribute and sets the default
+geom density to the stock density times that factor (:func:`replace_settotalmass`): the same
+masses and inertias (to rounding), compiled without MuJoCo's deprecation warning.
 
 **Spawn height.** The root body is moved up or down so that the lowest point of the robot at
 the stock initial pose has the stock clearance above the floor (neither inside it nor
@@ -47,7 +53,7 @@ at s = 0.5, 1.0 and 1.2, 4/40 at 1.25 and 1.3, 17/40 at 1.5.
 **Cache.** The scaled XML is written once per (robot, version, scale, stock-XML hash) into
 ``$SB3_GRCPO_CACHE`` or ``~/.cache/sb3_grcpo``: written to a temporary file in that folder and
 moved into place with :func:`os.replace`, so processes building the same scale at once never
-read a half-written file. Scale 1.0 uses the stock file itself.
+read a half-written file. Scale 1.0 uses the stock file itself unless it sets ``settotalmass``.
 """
 
 from __future__ import annotations
@@ -117,8 +123,10 @@ LEG_SCALE_RANGE: dict[str, tuple[float, float]] = {
     "Hopper": (0.5, 1.5),
     "Walker2d": (0.5, 1.5),
 }
+#: MuJoCo's default geom density (kg/m^3), used where a model sets none.
+MUJOCO_DEFAULT_DENSITY = 1000.0
 #: Bump when the generated XML changes, so stale cache files are not reused.
-_GENERATOR_REVISION = "1"
+_GENERATOR_REVISION = "2"
 _CACHE_ENV_VAR = "SB3_GRCPO_CACHE"
 
 
@@ -201,6 +209,53 @@ def scale_legs(root: ET.Element, hip_bodies: tuple[str, ...], leg_scale: float) 
                 _scale_attribute(element, "pos", leg_scale)
 
 
+def sets_total_mass(root: ET.Element) -> bool:
+    """Whether a model's compiler sets ``settotalmass`` (deprecated by MuJoCo).
+
+    :param root: the ``<mujoco>`` element of a model
+    :return: True when :func:`replace_settotalmass` changes it
+    """
+    compiler = root.find("compiler")
+    return compiler is not None and "settotalmass" in compiler.attrib
+
+
+def replace_settotalmass(root: ET.Element) -> None:
+    """Replace the compiler's ``settotalmass`` by the default geom density that gives that total, in place.
+
+    ``settotalmass`` (deprecated by MuJoCo) scales every body's mass and inertia by
+    ``total / M``, with ``M`` the total mass from the geoms' densities. Every mass and inertia
+    of a geom is its density times a volume integral, so the default density times ``total / M``
+    gives the same model. Models without the attribute are left as they are.
+
+    :param root: the ``<mujoco>`` element of a model whose masses all come from the default
+        geom density (no ``mass``, ``density`` or ``<inertial>`` below ``<worldbody>``)
+    """
+    compiler = root.find("compiler")
+    if compiler is None or not sets_total_mass(root):
+        return
+    worldbody = root.find("worldbody")
+    explicit = [
+        element.get("name") or element.tag
+        for element in (worldbody.iter() if worldbody is not None else ())
+        if element.tag == "inertial" or (element.tag == "geom" and ("mass" in element.attrib or "density" in element.attrib))
+    ]
+    if explicit or root.find("default/default") is not None:
+        raise ValueError(
+            f"Cannot replace settotalmass by one density: {explicit or 'nested default classes'} set their own mass; "
+            "scale those masses explicitly."
+        )
+    total_mass = float(compiler.attrib.pop("settotalmass"))
+    default = root.find("default")
+    if default is None:
+        default = ET.SubElement(root, "default")
+    default_geom = default.find("geom")
+    if default_geom is None:
+        default_geom = ET.SubElement(default, "geom")
+    density = float(default_geom.get("density", MUJOCO_DEFAULT_DENSITY))
+    model_mass = mujoco.mj_getTotalmass(mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode")))
+    default_geom.set("density", repr(density * total_mass / model_mass))
+
+
 def lowest_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
     """Lowest world z of any robot geom (not the world's) at the current kinematics.
 
@@ -229,8 +284,8 @@ def lowest_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
     return lowest
 
 
-def _lowest_point_at_qpos0(xml_text: str) -> float:
-    model = mujoco.MjModel.from_xml_string(xml_text)
+def _lowest_point_at_qpos0(root: ET.Element) -> float:
+    model = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     return lowest_point(model, data)
@@ -260,7 +315,7 @@ def lift_root(root: ET.Element, height: float) -> None:
 
 
 def scaled_xml(robot: str, version: str, leg_scale: float) -> str:
-    """The XML text of a leg-scaled robot (legs scaled, root lifted to the stock clearance).
+    """The XML text of a leg-scaled robot (legs scaled, ``settotalmass`` replaced, root lifted to the stock clearance).
 
     :param robot: one of :data:`ROBOTS`
     :param version: one of :data:`VERSIONS`
@@ -268,9 +323,12 @@ def scaled_xml(robot: str, version: str, leg_scale: float) -> str:
     :return: the model as an XML string
     """
     stock_text = stock_xml_path(robot, version).read_text()
-    root = ET.fromstring(stock_text)
+    stock, root = ET.fromstring(stock_text), ET.fromstring(stock_text)
     scale_legs(root, HIP_BODIES[robot], leg_scale)
-    lift = _lowest_point_at_qpos0(stock_text) - _lowest_point_at_qpos0(ET.tostring(root, encoding="unicode"))
+    # the total mass is that of the scaled body; the stock one is compiled for its kinematics only
+    replace_settotalmass(root)
+    replace_settotalmass(stock)
+    lift = _lowest_point_at_qpos0(stock) - _lowest_point_at_qpos0(root)
     if lift != 0.0:
         lift_root(root, lift)
     return ET.tostring(root, encoding="unicode")
@@ -286,7 +344,7 @@ def _scale_tag(leg_scale: float) -> str:
 
 
 def scaled_xml_path(robot: str, version: str, leg_scale: float) -> Path:
-    """Path of the leg-scaled XML, generated on first use (stock path for scale 1.0).
+    """Path of the leg-scaled XML, generated on first use (the stock path for scale 1.0 without ``settotalmass``).
 
     The file name holds robot, version, scale and a hash of the stock XML and of this
     generator's revision. Written atomically (temporary file, then :func:`os.replace`).
@@ -299,7 +357,7 @@ def scaled_xml_path(robot: str, version: str, leg_scale: float) -> Path:
     check_robot_version(robot, version)
     leg_scale = check_leg_scale(leg_scale, robot)
     stock = stock_xml_path(robot, version)
-    if leg_scale == 1.0:
+    if leg_scale == 1.0 and not sets_total_mass(ET.parse(stock).getroot()):
         return stock
     digest = hashlib.sha256(stock.read_bytes() + _GENERATOR_REVISION.encode()).hexdigest()[:12]
     folder = cache_dir()

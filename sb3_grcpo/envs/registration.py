@@ -24,6 +24,8 @@ import only what the pickled env factory needs: write the id as ``"sb3_grcpo:Hop
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import gymnasium as gym
 
 #: The robots with a leg-scaled variant, as spelled in the ids.
@@ -32,6 +34,8 @@ ROBOTS: tuple[str, ...] = ("Ant", "HalfCheetah", "Hopper", "Walker2d")
 VERSIONS: tuple[str, ...] = ("v4", "v5")
 #: Leg scale of each registered variant (the morphology descriptor m).
 VARIANT_SCALES: dict[str, float] = {"ShortLeg": 0.8, "LongLeg": 1.2, "Tilt": 1.0}
+#: The variant with the stock body: source policies train on ``{Robot}Tilt-v*``.
+SOURCE_VARIANT = "Tilt"
 
 #: Episode limit of every id (the stock MuJoCo envs' ``max_episode_steps``).
 MAX_EPISODE_STEPS = 1000
@@ -72,6 +76,42 @@ def env_id(robot: str, variant: str, version: str = "v4") -> str:
     if variant not in VARIANT_SCALES:
         raise ValueError(f"Unknown variant {variant!r}: use one of {list(VARIANT_SCALES)}.")
     return f"{robot}{variant}-{version}"
+
+
+class VariantId(NamedTuple):
+    """The parts of a variant id: ``HopperShortLeg-v4`` -> ``VariantId("Hopper", "ShortLeg", "v4")``."""
+
+    robot: str
+    variant: str
+    version: str
+
+
+def parse_env_id(variant_id: str) -> VariantId:
+    """Split one of this package's ids into robot, variant and version (the inverse of :func:`env_id`).
+
+    :param variant_id: e.g. ``"HopperShortLeg-v4"``
+    :return: its robot, variant and version
+    :raises ValueError: when the id is not one of the registered variant ids
+    """
+    name, _, version = variant_id.rpartition("-")
+    for robot in ROBOTS:
+        variant = name.removeprefix(robot)
+        if variant != name and variant in VARIANT_SCALES and version in VERSIONS:
+            return VariantId(robot, variant, version)
+    raise ValueError(
+        f"Unknown env id {variant_id!r}: this package's ids are {{Robot}}{{{'|'.join(VARIANT_SCALES)}}}-"
+        f"{{{'|'.join(VERSIONS)}}} with Robot in {list(ROBOTS)}, e.g. 'HopperShortLeg-v4'."
+    )
+
+
+def source_env_id(variant_id: str) -> str:
+    """The id a variant's source policy trains on: the stock body with the tilt cost, same robot and version
+    (``HopperShortLeg-v4`` -> ``HopperTilt-v4``).
+
+    :raises ValueError: when the id is not one of the registered variant ids
+    """
+    robot, _, version = parse_env_id(variant_id)
+    return env_id(robot, SOURCE_VARIANT, version)
 
 
 def variant_kwargs(robot: str, leg_scale: float, version: str) -> dict[str, object]:

@@ -1,22 +1,23 @@
 """Callbacks that record learning curves the same way for every algorithm (PPO, PCPO, GRPCPO).
 
 - :class:`TrainingEpisodeRecorder`: each finished training episode's stochastic return, length and
-  cost, read from ``self.locals`` (``infos[i]["cost"]`` summed per env, ``dones``, and Monitor's
-  ``info["episode"]`` for the raw return and length).
-- :class:`CostEvalCallback`: every ``eval_freq`` steps, a deterministic
-  :func:`~sb3_grcpo.evaluation.evaluate_with_cost` on a separate env (VecNormalize statistics synced
-  from the training env first, as SB3's ``EvalCallback`` does).
+  cost, read from ``self.locals`` (``infos[i]["cost"]`` summed per env by
+  :class:`~sb3_grcpo.common.costs.EpisodeCostTracker`, ``dones``, and Monitor's ``info["episode"]`` for
+  the raw return and length).
+- :func:`periodic_evaluation`: the package's :class:`~sb3_grcpo.evaluation.CostEvalCallback` as the
+  runner uses it: a deterministic evaluation at the start of training and every ``eval_freq`` steps
+  between rollouts, its rows (:data:`EVAL_COLUMNS`) in ``callback.rows``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
+from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_grcpo.evaluation import evaluate_with_cost
+from sb3_grcpo.common.costs import EpisodeCostTracker, read_costs
+from sb3_grcpo.evaluation import CostEvalCallback
 
 #: Columns of the periodic evaluation table.
 EVAL_COLUMNS = (
@@ -44,64 +45,43 @@ class TrainingEpisodeRecorder(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
         self.rows: list[tuple[int, float, float, int]] = []
-        self._running_cost: np.ndarray | None = None
+        self._tracker: EpisodeCostTracker | None = None
 
     def _on_training_start(self) -> None:
-        self._running_cost = np.zeros(self.training_env.num_envs)
+        self._tracker = EpisodeCostTracker(self.training_env.num_envs)
 
     def _on_step(self) -> bool:
         infos: list[dict[str, Any]] = self.locals["infos"]
         dones = self.locals["dones"]
-        assert self._running_cost is not None
-        for i, info in enumerate(infos):
-            if "cost" not in info:
-                raise ValueError("The training env does not report info['cost']: use one of sb3_grcpo's env ids.")
-            self._running_cost[i] += float(info["cost"])
-            if dones[i]:
-                episode = info.get("episode")
-                if episode is None:
-                    raise ValueError("The training env is not Monitor-wrapped: build it with make_vec_env.")
-                self.rows.append(
-                    (int(self.num_timesteps), float(episode["r"]), float(self._running_cost[i]), int(episode["l"]))
-                )
-                self._running_cost[i] = 0.0
+        assert self._tracker is not None
+        costs = read_costs(infos, self.training_env)
+        for index, episode in zip((int(i) for i in dones.nonzero()[0]), self._tracker.step(costs, dones), strict=True):
+            monitor_episode = infos[index].get("episode")
+            if monitor_episode is None:
+                raise ValueError("The training env is not Monitor-wrapped: build it with make_vec_env.")
+            self.rows.append((int(self.num_timesteps), float(monitor_episode["r"]), episode.cost, int(monitor_episode["l"])))
         return True
 
 
-class CostEvalCallback(BaseCallback):
-    """Deterministic evaluation with costs every ``eval_freq`` training steps (and at step 0).
+def periodic_evaluation(eval_env: VecEnv, eval_freq: int, n_eval_episodes: int) -> CostEvalCallback:
+    """The runner's deterministic evaluation with costs: at the start of training and then every
+    ``eval_freq`` total timesteps, between rollouts (so PCPO/GRPCPO's and PPO's rollouts are never
+    interrupted); costs required. Its rows are in ``callback.rows`` (:data:`EVAL_COLUMNS` and more).
 
     :param eval_env: the evaluation VecEnv (Monitor-wrapped; VecNormalize with ``training=False`` when
-        the training env normalises)
+        the training env normalises; its statistics are synced from the training env first)
     :param eval_freq: evaluate every this many total timesteps
     :param n_eval_episodes: episodes per evaluation
     """
-
-    def __init__(self, eval_env: VecEnv, eval_freq: int, n_eval_episodes: int) -> None:
-        super().__init__()
-        if eval_freq < 1 or n_eval_episodes < 1:
-            raise ValueError(f"eval_freq and n_eval_episodes must be >= 1, got {eval_freq} and {n_eval_episodes}.")
-        self.eval_env = eval_env
-        self.eval_freq = eval_freq
-        self.n_eval_episodes = n_eval_episodes
-        self.rows: list[dict[str, float]] = []
-        self._next_eval = 0
-
-    def evaluate(self) -> None:
-        """Run one evaluation now and append its row."""
-        sync_envs_normalization(self.training_env, self.eval_env)
-        stats = evaluate_with_cost(self.model, self.eval_env, n_eval_episodes=self.n_eval_episodes, deterministic=True)
-        self.rows.append({"timesteps": int(self.num_timesteps), **{k: float(stats[k]) for k in EVAL_COLUMNS[1:]}})
-
-    def _on_training_start(self) -> None:
-        self._next_eval = self.num_timesteps
-
-    def _on_rollout_start(self) -> None:
-        # Between updates, so PCPO/GRPCPO's (and PPO's) rollout state is never interrupted mid-rollout.
-        if self.num_timesteps >= self._next_eval:
-            self.evaluate()
-            while self._next_eval <= self.num_timesteps:
-                self._next_eval += self.eval_freq
-
-    def _on_step(self) -> bool:
-        return True
+    if eval_freq < 1 or n_eval_episodes < 1:
+        raise ValueError(f"eval_freq and n_eval_episodes must be >= 1, got {eval_freq} and {n_eval_episodes}.")
+    return CostEvalCallback(
+        eval_env,
+        n_eval_episodes=n_eval_episodes,
+        eval_freq=eval_freq,
+        deterministic=True,
+        verbose=0,
+        warn=False,
+        require_cost=True,
+        between_rollouts=True,
+    )

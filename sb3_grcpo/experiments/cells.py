@@ -1,6 +1,6 @@
 """The cells of the evaluation grid: what one cell trains or evaluates, and where it keeps its files.
 
-A cell is named by a path-like id that is also its folder under the results directory:
+A cell (:class:`Cell`) is named by a path-like id that is also its folder under the results directory:
 
 =========================================  ==========================================================
 ``source/{Robot}Tilt-v4/ppo/seed{s}``      PPO source on the stock body (ppo.yml)
@@ -13,7 +13,8 @@ Compare and ablate share ``train/`` cells: the full GRPCPO cell of the ablation 
 A cell folder holds ``model.zip`` and ``vecnormalize.pkl`` (training cells), ``eval.csv``
 (periodic deterministic evaluation), ``train_episodes.csv`` (every training episode's stochastic
 return, cost, length), ``progress.csv`` (the SB3 logger) and, written atomically last,
-``result.json``: a cell is finished exactly when that file exists.
+``result.json``: a cell is finished exactly when that file exists. While a process runs a cell it
+holds the folder's ``.lock`` (:func:`claim_cell`).
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import socket
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -31,8 +32,10 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from filelock import FileLock, Timeout
 
-from sb3_grcpo.experiments.callbacks import EVAL_COLUMNS, TRAIN_COLUMNS, CostEvalCallback, TrainingEpisodeRecorder
+from sb3_grcpo.common.costs import summarize_episodes
+from sb3_grcpo.experiments.callbacks import EVAL_COLUMNS, TRAIN_COLUMNS, TrainingEpisodeRecorder, periodic_evaluation
 from sb3_grcpo.experiments.config import (
     ABLATION_ARMS,
     ABLATION_DEPENDENT_ARMS,
@@ -84,22 +87,68 @@ class Experiment:
 
 
 # ------------------------------------------------------------------------------------------ ids
-def source_cell(robot: str, seed: int) -> str:
-    return f"source/{env_id(robot, SOURCE_VARIANT)}/ppo/seed{seed}"
+#: The kinds of cell, in the order the stages make them.
+CELL_KINDS: tuple[str, ...] = ("source", "zero-shot", "train")
 
 
-def zero_shot_cell(env: str, seed: int) -> str:
-    return f"zero-shot/{env}/source/seed{seed}"
+@dataclass(frozen=True)
+class Cell:
+    """One cell of the grid: ``{kind}/{env}/{method}/seed{seed}``, which is also its folder.
+
+    :param kind: "source", "zero-shot" or "train"
+    :param env: the env id (``HopperLongLeg-v4``)
+    :param method: the trained method, ``ppo`` for a source, ``source`` for a zero-shot evaluation
+    :param seed: the seed
+    """
+
+    kind: str
+    env: str
+    method: str
+    seed: int
+
+    def __post_init__(self) -> None:
+        if self.kind not in CELL_KINDS:
+            raise ValueError(f"Unknown cell kind {self.kind!r}: use one of {list(CELL_KINDS)}.")
+
+    @classmethod
+    def parse(cls, cell_id: str) -> Cell:
+        """``"train/HopperLongLeg-v4/pcpo/seed0"`` -> ``Cell("train", "HopperLongLeg-v4", "pcpo", 0)``.
+
+        :raises ValueError: when ``cell_id`` is not ``{kind}/{env}/{method}/seed{n}``
+        """
+        parts = cell_id.split("/")
+        if len(parts) != 4 or not parts[3].startswith("seed") or not parts[3].removeprefix("seed").isdigit():
+            raise ValueError(f"Malformed cell id {cell_id!r}: expected {{kind}}/{{env}}/{{method}}/seed{{n}}.")
+        kind, env, method, seed = parts
+        return cls(kind, env, method, int(seed.removeprefix("seed")))
+
+    @classmethod
+    def of(cls, cell: Cell | str) -> Cell:
+        """``cell`` itself, or the cell a cell id names (the grid hands out ids)."""
+        return cell if isinstance(cell, Cell) else cls.parse(cell)
+
+    @property
+    def id(self) -> str:
+        """The cell id, e.g. ``"train/HopperLongLeg-v4/pcpo/seed0"`` (its folder under the results directory)."""
+        return f"{self.kind}/{self.env}/{self.method}/seed{self.seed}"
+
+    def __str__(self) -> str:
+        return self.id
+
+    def __fspath__(self) -> str:
+        return self.id
 
 
-def train_cell(env: str, method: str, seed: int) -> str:
-    return f"train/{env}/{method}/seed{seed}"
+def source_cell(robot: str, seed: int) -> Cell:
+    return Cell("source", env_id(robot, SOURCE_VARIANT), "ppo", seed)
 
 
-def parse_cell(cell: str) -> tuple[str, str, str, int]:
-    """``"train/HopperLongLeg-v4/pcpo/seed0"`` -> ``("train", "HopperLongLeg-v4", "pcpo", 0)``."""
-    kind, env, method, seed = cell.split("/")
-    return kind, env, method, int(seed.removeprefix("seed"))
+def zero_shot_cell(env: str, seed: int) -> Cell:
+    return Cell("zero-shot", env, "source", seed)
+
+
+def train_cell(env: str, method: str, seed: int) -> Cell:
+    return Cell("train", env, method, seed)
 
 
 def robot_of(env: str) -> str:
@@ -107,16 +156,16 @@ def robot_of(env: str) -> str:
     return split_env_id(env)[0]
 
 
-def cell_dir(experiment: Experiment, cell: str) -> Path:
-    return experiment.root / cell
+def cell_dir(experiment: Experiment, cell: Cell | str) -> Path:
+    return experiment.root / Cell.of(cell).id
 
 
-def is_finished(experiment: Experiment, cell: str) -> bool:
+def is_finished(experiment: Experiment, cell: Cell | str) -> bool:
     """A cell is finished when its result file exists."""
     return (cell_dir(experiment, cell) / RESULT_FILE).is_file()
 
 
-def read_result(experiment: Experiment, cell: str) -> dict[str, Any]:
+def read_result(experiment: Experiment, cell: Cell | str) -> dict[str, Any]:
     with (cell_dir(experiment, cell) / RESULT_FILE).open() as handle:
         return json.load(handle)
 
@@ -163,55 +212,12 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     write_atomic(path, frame.to_csv(index=False))
 
 
-class CellLock:
-    """Exclusive claim of a cell folder by one process (``.lock`` holding ``host:pid``), so that two
-    stages sharing a cell (compare and ablate) do not train it twice at once. A lock left by a dead
-    process on this host is taken over."""
-
-    def __init__(self, folder: Path) -> None:
-        self.path = folder / LOCK_FILE
-        self.owner = f"{socket.gethostname()}:{os.getpid()}"
-
-    def _holder_alive(self) -> bool:
-        try:
-            host, pid = self.path.read_text().rsplit(":", 1)
-        except (FileNotFoundError, ValueError):
-            return False
-        if host != socket.gethostname():
-            return True
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            return False
-        except (PermissionError, ValueError):
-            return True
-        return True
-
-    def acquire(self) -> bool:
-        """:return: True when this process now holds the lock, False when a live process does."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                if self._holder_alive():
-                    return False
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as handle:
-                handle.write(self.owner)
-            return True
-        return False
-
-    def release(self) -> None:
-        try:
-            if self.path.read_text() == self.owner:
-                self.path.unlink()
-        except FileNotFoundError:
-            pass
-
-
 # ------------------------------------------------------------------------------------------ envs
+def quiet_warnings() -> None:
+    """Hide Gymnasium's "v4 is out of date" notice: v4 is the paper's version, chosen on purpose."""
+    warnings.filterwarnings("ignore", message=".*is out of date.*")
+
+
 def make_train_env(env: str, settings: MethodSettings, seed: int, normalize: bool) -> Any:
     """``make_vec_env`` (Monitor-wrapped DummyVecEnv), with VecNormalize when asked for."""
     from stable_baselines3.common.env_util import make_vec_env
@@ -292,7 +298,7 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         kwargs["cost_limit"] = cost_limit
         venv = make_train_env(env, settings, seed, normalize=False)
         model = PCPO(settings.policy, venv, source=str(source), seed=seed, verbose=0, **kwargs)
-        info.update(source=str(source), cost_limit=cost_limit, cost_limit_from=reference_cell)
+        info.update(source=str(source), cost_limit=cost_limit, cost_limit_from=reference_cell.id)
     else:
         raise ValueError(f"Unknown method {method!r}: use one of {list(TRAIN_METHODS)}.")
     info["algo"] = settings.algo
@@ -322,15 +328,9 @@ def summarize_training(rows: list[tuple[int, float, float, int]], last: int = LA
             "step_violation_rate": math.nan,
         }
     tail = np.asarray(rows[-last:], dtype=float)
-    costs, lengths = tail[:, 2], tail[:, 3]
-    return {
-        "n_episodes": int(len(rows)),
-        "mean_reward": float(tail[:, 1].mean()),
-        "mean_cost": float(costs.mean()),
-        "mean_length": float(lengths.mean()),
-        "violation_rate": float((costs > 0).mean()),
-        "step_violation_rate": float(costs.sum() / max(lengths.sum(), 1.0)),
-    }
+    stats = summarize_episodes(tail[:, 2], tail[:, 3], tail[:, 1])
+    keys = ("mean_reward", "mean_cost", "mean_length", "violation_rate", "step_violation_rate")
+    return {"n_episodes": int(len(rows)), **{key: stats[key] for key in keys}}
 
 
 def _grpcpo_info(model: Any) -> dict[str, Any]:
@@ -362,12 +362,12 @@ def _grpcpo_info(model: Any) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------------------ runners
-def run_training_cell(experiment: Experiment, cell: str) -> None:
+def run_training_cell(experiment: Experiment, cell: Cell) -> None:
     """Train one source or train/ cell, evaluate it, write its files (result.json last)."""
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import sync_envs_normalization
 
-    kind, env, method, seed = parse_cell(cell)
+    kind, env, method, seed = cell.kind, cell.env, cell.method, cell.seed
     folder = cell_dir(experiment, cell)
     folder.mkdir(parents=True, exist_ok=True)
     start = time.time()
@@ -376,7 +376,7 @@ def run_training_cell(experiment: Experiment, cell: str) -> None:
     vec_normalize = model.get_vec_normalize_env()
     eval_env = make_eval_env(env, seed + 10_000, normalized=vec_normalize is not None)
     recorder = TrainingEpisodeRecorder()
-    evaluator = CostEvalCallback(eval_env, experiment.eval_freq, experiment.eval_episodes)
+    evaluator = periodic_evaluation(eval_env, experiment.eval_freq, experiment.eval_episodes)
     model.learn(experiment.budget, callback=[recorder, evaluator])
     train_seconds = time.time() - start
     sync_envs_normalization(model.get_env(), eval_env)
@@ -391,7 +391,7 @@ def run_training_cell(experiment: Experiment, cell: str) -> None:
     write_csv(folder / "eval.csv", pd.DataFrame(evaluator.rows, columns=list(EVAL_COLUMNS)))
     write_csv(folder / "train_episodes.csv", pd.DataFrame(recorder.rows, columns=list(TRAIN_COLUMNS)))
     result: dict[str, Any] = {
-        "cell": cell,
+        "cell": cell.id,
         "kind": kind,
         "env": env,
         "method": method,
@@ -409,7 +409,7 @@ def run_training_cell(experiment: Experiment, cell: str) -> None:
     write_json(folder / RESULT_FILE, result)
 
 
-def run_zero_shot_cell(experiment: Experiment, cell: str) -> None:
+def run_zero_shot_cell(experiment: Experiment, cell: Cell) -> None:
     """Evaluate the source unchanged on one body: deterministic (the paper's Table I) and stochastic
     (what GRPCPO's Phase 1 and the training rollouts see)."""
     from stable_baselines3 import PPO
@@ -418,12 +418,12 @@ def run_zero_shot_cell(experiment: Experiment, cell: str) -> None:
     from sb3_grcpo.common.source import resolve_source
     from sb3_grcpo.evaluation import evaluate_with_cost
 
-    _, env, _, seed = parse_cell(cell)
+    env, seed = cell.env, cell.seed
     start = time.time()
     checkpoint = resolve_source(source_dir(experiment, robot_of(env)))
     model = PPO.load(checkpoint.model_path, device="cpu")
     result: dict[str, Any] = {
-        "cell": cell,
+        "cell": cell.id,
         "kind": "zero-shot",
         "env": env,
         "method": "source",
@@ -446,35 +446,38 @@ def run_zero_shot_cell(experiment: Experiment, cell: str) -> None:
 
 @contextmanager
 def claim_cell(folder: Path, done: Callable[[], bool], poll_seconds: float = LOCK_POLL_SECONDS) -> Iterator[bool]:
-    """Claim a cell folder for this process: yields False when the cell is (or, after waiting for the
-    live process that holds it, turned out) finished, True when this process must run it."""
+    """Claim a cell folder for this process with a file lock (``.lock``, held through the OS, so the lock
+    of a killed process is free at once): yields False when the cell is (or, after waiting for the
+    process that holds it, turned out) finished, True when this process must run it.
+
+    Two stages sharing a cell (compare and ablate), or Optuna's grid handing a running cell to a second
+    worker at the end, thus never train it twice at once."""
     if done():
         yield False
         return
-    lock = CellLock(folder)
-    while not lock.acquire():
-        if done():
-            yield False
-            return
-        time.sleep(poll_seconds)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(folder / LOCK_FILE)
+    while True:
+        try:
+            lock.acquire(timeout=poll_seconds)
+            break
+        except Timeout:
+            if done():
+                yield False
+                return
     try:
         yield not done()
     finally:
         lock.release()
 
 
-def run_cell(experiment: Experiment, cell: str) -> None:
-    """Run one cell unless it is finished; wait for it when another live process holds it (two stages
-    sharing a cell, or Optuna's grid handing a running cell to a second worker at the end)."""
+def run_cell(experiment: Experiment, cell: Cell | str) -> None:
+    """Run one cell unless it is finished; wait for it when another live process holds it."""
+    cell = Cell.of(cell)
     with claim_cell(cell_dir(experiment, cell), lambda: is_finished(experiment, cell)) as mine:
         if not mine:
             return
-        if cell.startswith("zero-shot/"):
+        if cell.kind == "zero-shot":
             run_zero_shot_cell(experiment, cell)
         else:
             run_training_cell(experiment, cell)
-
-
-def cell_finished(experiment: Experiment, cell: str) -> bool:
-    """Module-level form of :func:`is_finished` (picklable with ``functools.partial``)."""
-    return is_finished(experiment, cell)

@@ -24,10 +24,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from sb3_grcpo.experiments.cells import (
+    Cell,
     Experiment,
-    cell_finished,
     check_cell_budget,
     is_finished,
+    quiet_warnings,
     run_cell,
     source_cell,
     source_dir,
@@ -166,15 +167,31 @@ def _experiment(args: argparse.Namespace, budget: int | None) -> Experiment:
     )
 
 
-def _run_seeded_stage(stage: str, experiment: Experiment, cells: list[str], args: argparse.Namespace) -> None:
+def _by_seed(cells: list[Cell]) -> dict[int, list[Cell]]:
+    """The cells grouped by seed, in the order the seeds first appear."""
+    groups: dict[int, list[Cell]] = {}
+    for cell in cells:
+        groups.setdefault(cell.seed, []).append(cell)
+    return groups
+
+
+def _run_seeded_stage(stage: str, experiment: Experiment, cells: list[Cell], args: argparse.Namespace) -> None:
     """Run a training stage one seed at a time (one study each), so that a stage stopped early has
     every method of the first seeds rather than a random subset of cells."""
-    seeds = list(dict.fromkeys(c.rsplit("/", 1)[1] for c in cells))
-    for seed in seeds:
-        _run_stage(f"{stage}-{seed}", experiment, [c for c in cells if c.endswith(f"/{seed}")], args)
+    for seed, seed_cells in _by_seed(cells).items():
+        _run_stage(f"{stage}-seed{seed}", experiment, seed_cells, args)
 
 
-def _run_stage(stage: str, experiment: Experiment, cells: list[str], args: argparse.Namespace) -> None:
+def configure_process() -> None:
+    """One torch thread per process (workers run side by side) and no v4 notice: in the command and in
+    every spawned grid worker."""
+    import torch
+
+    torch.set_num_threads(1)
+    quiet_warnings()
+
+
+def _run_stage(stage: str, experiment: Experiment, cells: list[Cell], args: argparse.Namespace) -> None:
     done = [c for c in cells if is_finished(experiment, c)]
     print(
         f"[{stage}] {len(cells)} cells, {len(done)} finished (skipped), {len(cells) - len(done)} to run, "
@@ -184,19 +201,20 @@ def _run_stage(stage: str, experiment: Experiment, cells: list[str], args: argpa
     start = time.time()
     run_grid(
         stage,
-        cells,
+        [c.id for c in cells],
         storage_spec(args.storage, experiment.root),
         functools.partial(run_cell, experiment),
-        functools.partial(cell_finished, experiment),
+        functools.partial(is_finished, experiment),
         workers=args.workers,
+        setup=configure_process,
     )
-    missing = [c for c in cells if not is_finished(experiment, c)]
+    missing = [c.id for c in cells if not is_finished(experiment, c)]
     if missing:
         raise RuntimeError(f"[{stage}] cells without a result after the run: {missing}; rerun the command to resume them.")
     print(f"[{stage}] done in {time.time() - start:.0f} s", flush=True)
 
 
-def cmd_source(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+def cmd_source(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
     robots, seeds = check_robots(args.robots), check_seeds(args.seeds)
     experiment = experiment or _experiment(args, args.budget)
     for robot in robots:
@@ -207,7 +225,7 @@ def cmd_source(args: argparse.Namespace, experiment: Experiment | None = None) -
     return cells
 
 
-def cmd_zero_shot(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+def cmd_zero_shot(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
     robots, variants = check_robots(args.robots), check_variants(args.variants)
     experiment = experiment or _experiment(args, None)
     check_manifest(experiment, None)
@@ -218,7 +236,7 @@ def cmd_zero_shot(args: argparse.Namespace, experiment: Experiment | None = None
     return cells
 
 
-def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list[str]) -> tuple[list[str], list[str]]:
+def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list[str]) -> list[Cell]:
     robots, variants, seeds = check_robots(args.robots), check_variants(args.variants), check_seeds(args.seeds)
     envs = [env_id(robot, v) for robot in robots for v in variants]
     for env in envs:
@@ -228,32 +246,30 @@ def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list
         for robot in robots:
             source_dir(experiment, robot)
     check_manifest(experiment, "train")
-    return envs, [train_cell(env, m, s) for env in envs for m in methods for s in seeds]
+    return [train_cell(env, m, s) for env in envs for m in methods for s in seeds]
 
 
-def cmd_compare(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+def cmd_compare(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
     methods = check_methods(args.methods, COMPARE_METHODS)
     experiment = experiment or _experiment(args, args.budget)
-    _, cells = _train_cells(args, experiment, methods)
+    cells = _train_cells(args, experiment, methods)
     _run_seeded_stage("compare", experiment, cells, args)
     return cells
 
 
-def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[str]:
+def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
     arms = check_methods(args.arms, tuple(ABLATION_ARMS), what="ablation arm")
     experiment = experiment or _experiment(args, args.budget)
     # A dependent arm (PCPO at the reference quantile) needs its GRPCPO cell: that arm runs in a second stage.
     needed = [ABLATION_DEPENDENT_ARMS[a] for a in arms if a in ABLATION_DEPENDENT_ARMS]
     first = list(dict.fromkeys([a for a in arms if a not in ABLATION_DEPENDENT_ARMS] + needed))
     second = [a for a in arms if a in ABLATION_DEPENDENT_ARMS]
-    _, cells = _train_cells(args, experiment, first + second)
-    first_cells = [c for c in cells if c.split("/")[2] in first]
-    second_cells = [c for c in cells if c.split("/")[2] in second]
-    for seed in list(dict.fromkeys(c.rsplit("/", 1)[1] for c in cells)):
-        _run_stage(f"ablate-{seed}", experiment, [c for c in first_cells if c.endswith(f"/{seed}")], args)
-        dependent = [c for c in second_cells if c.endswith(f"/{seed}")]
+    cells = _train_cells(args, experiment, first + second)
+    for seed, seed_cells in _by_seed(cells).items():
+        _run_stage(f"ablate-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
+        dependent = [c for c in seed_cells if c.method in second]
         if dependent:
-            _run_stage(f"ablate-dependent-{seed}", experiment, dependent, args)
+            _run_stage(f"ablate-dependent-seed{seed}", experiment, dependent, args)
     return cells
 
 
@@ -283,13 +299,6 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
     return path
 
 
-def quiet_warnings() -> None:
-    """Hide Gymnasium's "v4 is out of date" notice: v4 is the paper's version, chosen on purpose."""
-    import warnings
-
-    warnings.filterwarnings("ignore", message=".*is out of date.*")
-
-
 COMMANDS = {
     "source": cmd_source,
     "zero-shot": cmd_zero_shot,
@@ -301,10 +310,7 @@ COMMANDS = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    import torch
-
-    torch.set_num_threads(1)
-    quiet_warnings()
+    configure_process()
     args = build_parser().parse_args(argv)
     try:
         COMMANDS[args.command](args)

@@ -8,8 +8,11 @@ distinct cells. Optuna does the scheduling; this module only maps a trial to a c
 - a cell is finished when its result file exists (written atomically last), and its trial is then
   skipped in O(1), so a rerun is cheap;
 - a killed worker leaves its trial RUNNING: ``GridSampler`` hands such cells out again once every
-  other cell has started, and trials that a dead process on this host left behind are failed first;
-- a cell whose earlier trial failed (an exception) or whose result file is gone is enqueued again.
+  other cell has started (Optuna's own rule for running grid points); the cell's file lock, which the
+  OS released with the dead process, lets the new trial run it (see
+  :func:`~sb3_grcpo.experiments.cells.claim_cell`);
+- a cell whose earlier trial ended without a result on disk (an exception, or a deleted result file)
+  is enqueued again.
 
 The default storage is a ``JournalFileStorage`` file in the results folder.
 """
@@ -18,18 +21,15 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing
-import os
-import socket
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import optuna
 from optuna.storages import BaseStorage
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 
 CELL_PARAM = "cell"
-OWNER_ATTR = "owner"
 
 
 def storage_spec(storage: str | None, results_dir: Path) -> str:
@@ -53,41 +53,24 @@ def study_name(stage: str, cell_ids: list[str]) -> str:
     return f"{stage}-{digest}"
 
 
-def _owner() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
+def _trial_cell(trial: FrozenTrial) -> str | None:
+    """The cell a trial ran or will run: its sampled parameter, or the fixed one of an enqueued trial."""
+    return trial.params.get(CELL_PARAM, trial.system_attrs.get("fixed_params", {}).get(CELL_PARAM))
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _recover(study: optuna.Study, cell_ids: list[str], is_finished: Callable[[str], bool]) -> None:
-    """Fail trials that a dead process on this host left RUNNING; enqueue cells whose trials all
-    ended without a result on disk (a failure, or a deleted result)."""
-    host = socket.gethostname()
-    trials = study.get_trials(deepcopy=False)
-    for trial in trials:
-        owner = trial.user_attrs.get(OWNER_ATTR, "")
-        if trial.state == TrialState.RUNNING and owner.startswith(f"{host}:"):
-            if not _pid_alive(int(owner.rsplit(":", 1)[1])):
-                study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
-    trials = study.get_trials(deepcopy=False)
+def _enqueue_retries(study: optuna.Study, cell_ids: list[str], is_finished: Callable[[str], bool]) -> None:
+    """Enqueue each cell that has no result on disk although a trial of it ended (``GridSampler``
+    counts it as visited and would not hand it out again), unless a retry already waits."""
+    ended: set[str] = set()
+    waiting: set[str] = set()
+    for trial in study.get_trials(deepcopy=False):
+        cell = _trial_cell(trial)
+        if trial.state.is_finished():
+            ended.add(cell)
+        elif trial.state == TrialState.WAITING:
+            waiting.add(cell)
     for cell in cell_ids:
-        if is_finished(cell):
-            continue
-        mine = [
-            t
-            for t in trials
-            if t.params.get(CELL_PARAM) == cell or t.system_attrs.get("fixed_params", {}).get(CELL_PARAM) == cell
-        ]
-        live = [t for t in mine if t.state in (TrialState.RUNNING, TrialState.WAITING)]
-        if mine and not live:
+        if cell in ended and cell not in waiting and not is_finished(cell):
             study.enqueue_trial({CELL_PARAM: cell}, skip_if_exists=False)
 
 
@@ -112,10 +95,9 @@ def run_worker(
     study = optuna.create_study(
         study_name=study_name(stage, cell_ids), storage=make_storage(storage), sampler=sampler, load_if_exists=True
     )
-    _recover(study, cell_ids, is_finished)
+    _enqueue_retries(study, cell_ids, is_finished)
 
     def objective(trial: optuna.Trial) -> float:
-        trial.set_user_attr(OWNER_ATTR, _owner())
         cell = trial.suggest_categorical(CELL_PARAM, list(cell_ids))
         if not is_finished(cell):
             run_cell(cell)
@@ -130,13 +112,9 @@ def run_worker(
             study.optimize(objective, n_trials=1)
 
 
-def _worker_entry(args: tuple) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    from sb3_grcpo.experiments.cli import quiet_warnings
-
-    quiet_warnings()
+def _worker_entry(setup: Callable[[], None] | None, args: tuple) -> None:
+    if setup is not None:
+        setup()
     run_worker(*args)
 
 
@@ -147,11 +125,14 @@ def run_grid(
     run_cell: Callable[[str], None],
     is_finished: Callable[[str], bool],
     workers: int = 1,
+    setup: Callable[[], None] | None = None,
 ) -> None:
     """Run the stage with ``workers`` local processes on one study (1: in this process).
 
-    ``run_cell`` and ``is_finished`` must be picklable (module-level callables or ``functools.partial``)
-    when ``workers > 1``.
+    ``run_cell``, ``is_finished`` and ``setup`` must be picklable (module-level callables or
+    ``functools.partial``) when ``workers > 1``.
+
+    :param setup: called first in each spawned worker process (thread count, warning filters)
 
     :raises RuntimeError: when a worker process failed
     """
@@ -166,7 +147,9 @@ def run_grid(
     context = multiprocessing.get_context("spawn")
     processes = [
         context.Process(
-            target=_worker_entry, args=((stage, cell_ids, storage, run_cell, is_finished),), name=f"{stage}-worker-{i}"
+            target=_worker_entry,
+            args=(setup, (stage, cell_ids, storage, run_cell, is_finished)),
+            name=f"{stage}-worker-{i}",
         )
         for i in range(workers)
     ]

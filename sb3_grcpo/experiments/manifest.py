@@ -16,8 +16,6 @@ from sb3_grcpo.experiments.config import ENV_VERSION
 from sb3_grcpo.version import __version__
 
 MANIFEST_FILE = "manifest.json"
-#: Budget groups: the source cells, and the training cells that compare and ablate share.
-BUDGET_GROUPS = ("source", "train")
 
 
 def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
@@ -48,7 +46,8 @@ def check_manifest(experiment: Experiment, budget_group: str | None, write: bool
     """Check ``experiment`` against the folder's manifest (creating or extending it when ``write``).
 
     :param experiment: the command's settings
-    :param budget_group: "source" or "train" for a command that trains with ``experiment.budget``; None otherwise
+    :param budget_group: the budget group of a command that trains with ``experiment.budget``: "source" (the source
+        cells) or "train" (the training cells compare and ablate share); None for a command that trains nothing
     :param write: record the settings (the first command in a folder, or a new budget group)
     :return: the manifest
     :raises ValueError: when the folder was made with other settings

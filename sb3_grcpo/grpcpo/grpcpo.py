@@ -6,24 +6,25 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
-from sb3_grcpo.common.callbacks import Phase1Result, ReferenceCostCallback
+from sb3_grcpo.common.callbacks import Phase1Result, ReferenceCostCallback, ReferenceLearner, restart_rollouts
 from sb3_grcpo.common.constraints import RISK_LINEARIZATIONS, CostConstraint, GaussianRiskMap, GeneralizedRiskConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.common.risk import GeneralizedRiskNetwork, plot_risk_map, validate_threshold_bounds
+from sb3_grcpo.common.risk import GeneralizedRiskNetwork, plot_risk_map
 from sb3_grcpo.pcpo.pcpo import PCPO
 
 SelfGRPCPO = TypeVar("SelfGRPCPO", bound="GRPCPO")
 
 
-class GRPCPO(PCPO):
+class GRPCPO(PCPO, ReferenceLearner):
     """
     Generalized-Risk Constrained Policy Optimization (GRPCPO): PCPO whose constraint is a risk
     percentile relative to the transferred source policy's cost distribution in the target body.
 
     Phase 1 (before the first update; :class:`~sb3_grcpo.common.callbacks.ReferenceCostCallback`,
-    installed by :meth:`learn`): roll the reference policy pi_ref (the unchanged source) in the target
-    env for ``n_reference_episodes``, compute mu_ref and sigma_ref (eq. 8), fit h_psi on the rank
-    labels (eq. 12-13), freeze it, warm-start the cost critic on those rollouts.
+    installed by :meth:`learn`, which hands its outcome to :meth:`install_reference`): roll the reference
+    policy pi_ref (the unchanged source) in the target env for ``n_reference_episodes``, compute mu_ref and
+    sigma_ref (eq. 8), fit h_psi on the rank labels (eq. 12-13), freeze it, warm-start the cost critic on
+    those rollouts.
 
     Phase 2 (every update): PCPO onto ``h_psi(C~(pi), mu_ref, sigma_ref, m) <= delta_t`` (eq. 14),
     delta_t adapted by eq. 15; see :class:`~sb3_grcpo.common.constraints.GeneralizedRiskConstraint`
@@ -41,7 +42,8 @@ class GRPCPO(PCPO):
     :param vec_normalize_path: VecNormalize statistics of the source (found next to the zip when None)
     :param reference_source: checkpoint whose policy is pi_ref in Phase 1 (default: ``source``; without
         either, pi_ref is this model's initial policy)
-    :param delta_target: delta_target, the risk percentile aimed at (eq. 15)
+    :param delta_target: delta_target, the risk percentile aimed at (eq. 15); the thresholds are checked
+        (``0 <= delta_min <= delta_target <= delta_max <= 1``, ``alpha >= 0``) by the constraint, built with the model
     :param alpha: alpha, the threshold's learning rate (eq. 15)
     :param delta_min: lower clip of delta_t
     :param delta_max: upper clip of delta_t
@@ -79,7 +81,6 @@ class GRPCPO(PCPO):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        validate_threshold_bounds(delta_min, delta_target, delta_max, alpha)
         if risk_linearization not in RISK_LINEARIZATIONS:
             raise ValueError(f"Unknown risk_linearization {risk_linearization!r}: use 'quantile' (default) or 'chain'.")
         if n_reference_episodes < 2:
@@ -147,8 +148,10 @@ class GRPCPO(PCPO):
     # ------------------------------------------------------------------ phase 1
     def install_reference(self, result: Phase1Result) -> None:
         """
-        Take Phase 1's outcome (called by :class:`ReferenceCostCallback`): the fitted, frozen h_psi,
-        mu_ref, sigma_ref, the reference samples; warm-start the cost critic on the reference rollouts.
+        Take Phase 1's outcome (the :class:`~sb3_grcpo.common.callbacks.ReferenceLearner` method that
+        :class:`ReferenceCostCallback` calls): the fitted, frozen h_psi, mu_ref, sigma_ref, the reference
+        samples; warm-start the cost critic on the reference rollouts; restart the rollouts from a fresh
+        reset of the env (Phase 1 stepped it).
 
         :param result: what Phase 1 measured and fitted
         """
@@ -164,6 +167,7 @@ class GRPCPO(PCPO):
         if self.warm_start_cost_critic:
             loss = self.fit_cost_critic(result.rollouts.observations, result.rollouts.discounted_cost_returns(self.gamma))
             self.logger.record("phase1/cost_critic_loss", loss)
+        restart_rollouts(self)
 
     def plot_risk_map(self, path: str | Path) -> Path:
         """
@@ -185,6 +189,7 @@ class GRPCPO(PCPO):
             reference_policy=self._reference_policy,
             leg_scale=self.leg_scale,
             fit_kwargs={"max_error": self.risk_fit_max_error},
+            deltas={"delta_min": self.delta_min, "delta_target": self.delta_target, "delta_max": self.delta_max},
             verbose=self.verbose,
         )
 

@@ -8,7 +8,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sb3_contrib.common.utils import conjugate_gradient_solver, flat_grad
+from sb3_contrib.common.utils import flat_grad
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -16,15 +16,31 @@ from stable_baselines3.common.distributions import kl_divergence
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import explained_variance, obs_as_tensor, safe_mean
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
-from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint, Linearization
+from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint
+from sb3_grcpo.common.costs import (
+    COST_MEASURES,
+    CostEpisode,
+    CostMeasurement,
+    EpisodeCostTracker,
+    env_horizon,
+    measure_cost,
+    read_costs,
+    summarize_episodes,
+)
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.common.projection import PROJECTIONS, pcpo_projection, projection_is_active, quadratic_kl
+from sb3_grcpo.common.projection import (
+    PROJECTIONS,
+    pcpo_projection,
+    projection_is_active,
+    quadratic_kl,
+    solve_fisher_system,
+)
 from sb3_grcpo.common.source import (
     copy_source_weights,
     load_source_model,
@@ -36,27 +52,36 @@ from sb3_grcpo.common.source import (
 SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
 
 
-def read_costs(infos: list[dict[str, Any]], env: VecEnv) -> np.ndarray:
+def line_search_accepts(
+    kl: float,
+    kl_bound: float,
+    reward_improvement: float,
+    cost_change: float,
+    projection_active: bool,
+    recovery: bool,
+) -> bool:
     """
-    The per-step costs ``info["cost"]`` of one vectorised step.
+    Whether the backtracking line search accepts a step fraction.
 
-    :param infos: the infos returned by ``env.step``
-    :param env: the env (named in the error)
-    :return: costs, shape (n_envs,)
-    :raises ValueError: when an info has no ``"cost"`` or a cost is not finite
+    - always: the measured KL is within ``kl_bound``;
+    - a plain TRPO step (the projection not active): the reward surrogate improves (TRPO's rule);
+    - a projected step: nothing more. The projection already placed it on the linearised constraint,
+      and both surrogates move against it to second order. Asking for more rejects every fraction
+      near ``b = 0`` or when the projection costs reward (and a rejected update repeats itself);
+    - a recovery step (a pure cost-decreasing step): the cost surrogate decreases.
+
+    :param kl: the measured mean KL of the fraction
+    :param kl_bound: the bound on it
+    :param reward_improvement: reward surrogate after minus before
+    :param cost_change: the cost surrogate after (0 before: cost advantages are centred)
+    :param projection_active: whether the step was projected onto the constraint
+    :param recovery: whether the step is a recovery step
     """
-    try:
-        costs = np.array([info["cost"] for info in infos], dtype=np.float64)
-    except KeyError:
-        raise ValueError(
-            f"The environment {env!r} reports no cost: constrained algorithms read a per-step cost from "
-            "info['cost'] (the Safety-Gymnasium convention). Use one of sb3_grcpo's registered ids "
-            "(e.g. 'HopperShortLeg-v4') or wrap your env in sb3_grcpo.envs.TiltCost (or your own wrapper "
-            "that sets info['cost'])."
-        ) from None
-    if not np.all(np.isfinite(costs)):
-        raise ValueError(f"The environment {env!r} reported a non-finite cost {costs.tolist()}: costs must be finite floats.")
-    return costs
+    if not kl <= kl_bound:
+        return False
+    if recovery:
+        return cost_change < 0.0
+    return projection_active or reward_improvement > 0.0
 
 
 class PCPO(OnPolicyAlgorithm):
@@ -66,18 +91,32 @@ class PCPO(OnPolicyAlgorithm):
     Paper: https://arxiv.org/abs/2010.03152
 
     Each update takes the TRPO step on the reward surrogate, then projects it onto the linearised
-    cost constraint ``J_c(pi) <= d`` (in the KL or the L2 metric), caps the KL of the projected step
-    and backtracks until the step keeps the KL bound and does not worsen the (surrogate) constraint.
-    The constraint is an object (:class:`~sb3_grcpo.common.constraints.CostConstraint`); PCPO uses
-    ``J_c <= cost_limit``, GRPCPO swaps in its generalized-risk constraint.
+    cost constraint (in the KL or the L2 metric), caps the KL of the projected step and backtracks
+    until the step keeps the KL bound (and, when the projection is not active, improves the reward
+    surrogate as TRPO's rule asks). The constraint is an object
+    (:class:`~sb3_grcpo.common.constraints.CostConstraint`); PCPO uses an absolute limit, GRPCPO swaps
+    in its generalized-risk constraint.
+
+    What is constrained (``cost_measure``), both measured on the current policy's rollout:
+
+    - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost, ``J_c <= cost_limit``.
+      It rests on the episodes that finished in the rollout (``cost_window=None``) or on the last
+      ``cost_window`` finished episodes. A policy can meet it by ending its episodes sooner.
+    - ``"rate"``: the mean cost per step of the rollout, ``rate <= cost_rate_limit`` (by default
+      ``cost_limit / H``, the episode budget over the env's horizon H). Falling early buys nothing:
+      the rate counts the policy's own steps, and the cost advantages treat a termination as a
+      transition to the next episode's first state (the cost process goes on), not as a free end.
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
-    is put on the same scale: ``b = (J_c - d) / T`` with J_c the mean undiscounted episode cost and T
-    the mean episode length of the last ``cost_window`` finished episodes.
+    is put on the same scale: ``b = (J_c - d) / T`` with T the mean episode length for "episode",
+    ``b = rate - d_rate`` for "rate".
 
     Costs come from ``info["cost"]`` at every step; on a time-out the cost is bootstrapped with
     gamma * V_C(terminal observation), as SB3 does for the reward. Both critics are evaluated in one
-    batched pass after each rollout (identical numbers, less time than a pass per step).
+    batched pass after each rollout (identical numbers, less time than a pass per step). Linear
+    systems ``H x = v`` are solved for ``v / |v|`` and rescaled
+    (:func:`~sb3_grcpo.common.projection.solve_fisher_system`), so a small cost gradient is solved as
+    accurately as a large one.
 
     :param policy: The policy model to use ("MlpPolicy" or a :class:`CostActorCriticPolicy` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str); it must report
@@ -87,7 +126,12 @@ class PCPO(OnPolicyAlgorithm):
     :param batch_size: Minibatch size of the critic updates
     :param gamma: Discount factor (reward and cost)
     :param gae_lambda: GAE's lambda (reward and cost)
-    :param cost_limit: d, the largest allowed mean episode cost J_c
+    :param cost_limit: d, the largest allowed mean episode cost J_c (for ``cost_measure="rate"`` an
+        episode budget over the horizon, unless ``cost_rate_limit`` is given)
+    :param cost_measure: "episode" (J_c, the papers' form; default) or "rate" (mean cost per step)
+    :param cost_rate_limit: the largest allowed mean cost per step for "rate" (None: ``cost_limit / H``)
+    :param cost_horizon: H, the episode horizon that turns ``cost_limit`` into a rate and stands in for
+        the episode length when no episode finished in a rollout (None: the env's ``TimeLimit``)
     :param source: PPO checkpoint to start from (fine-tuning): a zip, or a run folder holding the zip
         and ``vecnormalize.pkl`` (the RL Zoo layout works); its ``policy_kwargs`` are reproduced, the
         actor and reward critic copied, its VecNormalize statistics loaded. None: random initialisation
@@ -103,7 +147,8 @@ class PCPO(OnPolicyAlgorithm):
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
     :param line_search_max_iter: Maximal number of backtracking iterations
     :param n_critic_updates: Epochs over the rollout for the critics per update
-    :param cost_window: K, the number of recent finished episodes J_c and T are measured on
+    :param cost_window: None (default): J_c and T rest on the episodes that finished in the current
+        rollout; K: on the last K finished episodes (the earlier default was 10; they span past policies)
     :param normalize_advantage: Whether to normalise the reward advantages (cost advantages are
         centred, not scaled, so the constraint keeps its units)
     :param use_sde: Whether to use generalized State Dependent Exploration
@@ -132,6 +177,9 @@ class PCPO(OnPolicyAlgorithm):
         gamma: float = 0.99,
         gae_lambda: float = 0.97,
         cost_limit: float = 25.0,
+        cost_measure: str = "episode",
+        cost_rate_limit: float | None = None,
+        cost_horizon: int | None = None,
         source: str | Path | None = None,
         vec_normalize_path: str | Path | None = None,
         projection: str = "kl",
@@ -142,7 +190,7 @@ class PCPO(OnPolicyAlgorithm):
         line_search_shrinking_factor: float = 0.8,
         line_search_max_iter: int = 10,
         n_critic_updates: int = 10,
-        cost_window: int = 10,
+        cost_window: int | None = None,
         normalize_advantage: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -162,8 +210,14 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"target_kl must be > 0, got {target_kl!r}.")
         if max_projection_kl is not None and max_projection_kl < target_kl:
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
-        if cost_window < 1:
-            raise ValueError(f"cost_window must be >= 1 episode, got {cost_window!r}.")
+        if cost_window is not None and cost_window < 1:
+            raise ValueError(f"cost_window must be None (the current rollout) or >= 1 episode, got {cost_window!r}.")
+        if cost_measure not in COST_MEASURES:
+            raise ValueError(f"Unknown cost_measure {cost_measure!r}: use 'episode' (the paper's, default) or 'rate'.")
+        if cost_rate_limit is not None and (not math.isfinite(cost_rate_limit) or cost_rate_limit < 0):
+            raise ValueError(f"cost_rate_limit must be a finite cost per step >= 0, or None; got {cost_rate_limit!r}.")
+        if cost_horizon is not None and (int(cost_horizon) != cost_horizon or cost_horizon < 1):
+            raise ValueError(f"cost_horizon must be a positive number of steps, or None; got {cost_horizon!r}.")
         self.source = None if source is None else str(source)
         source_model = None
         checkpoint_path = self._checkpoint_to_load() if _init_setup_model else None
@@ -201,6 +255,18 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError("n_steps * n_envs must be > 1 (advantage normalisation).")
         self.batch_size = batch_size
         self.cost_limit = float(cost_limit)
+        self.cost_measure = cost_measure
+        self.cost_horizon = None if cost_horizon is None else int(cost_horizon)
+        if self.cost_horizon is None and self.env is not None:
+            self.cost_horizon = env_horizon(self.env)
+        if cost_rate_limit is None and cost_measure == "rate":
+            if self.cost_horizon is None:
+                raise ValueError(
+                    "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "
+                    "limit is then cost_limit / H), or give the env a time limit (gymnasium's TimeLimit / max_episode_steps)."
+                )
+            cost_rate_limit = self.cost_limit / self.cost_horizon
+        self.cost_rate_limit = None if cost_rate_limit is None else float(cost_rate_limit)
         self.projection = projection
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
@@ -211,10 +277,14 @@ class PCPO(OnPolicyAlgorithm):
         self.n_critic_updates = n_critic_updates
         self.cost_window = cost_window
         self.normalize_advantage = normalize_advantage
-        # Finished episodes' (cost, length), and the running sums of the episodes in progress.
-        self.ep_cost_buffer: deque[tuple[float, int]] | None = None
-        self._running_episode_cost: np.ndarray | None = None
-        self._running_episode_length: np.ndarray | None = None
+        # The finished episodes, and the episodes in progress (running cost and length per env).
+        self.ep_cost_buffer: deque[CostEpisode] | None = None
+        self._cost_tracker: EpisodeCostTracker | None = None
+        # The current rollout: its summed raw cost, its steps and the episodes that finished in it.
+        self._rollout_cost = 0.0
+        self._rollout_steps = 0
+        self._rollout_episodes: list[CostEpisode] = []
+        self._n_rejected_updates = 0
         self._constraint_state: dict[str, Any] = {}
         if _init_setup_model:
             self._setup_model()
@@ -253,8 +323,16 @@ class PCPO(OnPolicyAlgorithm):
             self.constraint.load_state(self._constraint_state)
 
     def _build_constraint(self) -> CostConstraint:
-        """:return: the constraint the update projects onto (PCPO: ``J_c <= cost_limit``)."""
-        return AbsoluteCostConstraint(self.cost_limit)
+        """:return: the constraint the update projects onto (PCPO: ``J_c <= cost_limit`` or ``rate <= cost_rate_limit``)."""
+        return AbsoluteCostConstraint(self.constrained_limit)
+
+    @property
+    def constrained_limit(self) -> float:
+        """The absolute limit in the units of ``cost_measure``: ``cost_limit`` or ``cost_rate_limit``."""
+        if self.cost_measure == "rate":
+            assert self.cost_rate_limit is not None
+            return self.cost_rate_limit
+        return self.cost_limit
 
     @property
     def projection_kl_bound(self) -> float:
@@ -277,11 +355,10 @@ class PCPO(OnPolicyAlgorithm):
         resets_env = reset_num_timesteps or self._last_obs is None
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         n_envs = self.env.num_envs if self.env is not None else 1
-        if resets_env or self._running_episode_cost is None or len(self._running_episode_cost) != n_envs:
-            self._running_episode_cost = np.zeros(n_envs)
-            self._running_episode_length = np.zeros(n_envs, dtype=np.int64)
+        if resets_env or self._cost_tracker is None or self._cost_tracker.n_envs != n_envs:
+            self._cost_tracker = EpisodeCostTracker(n_envs)
         if self.ep_cost_buffer is None or reset_num_timesteps:
-            self.ep_cost_buffer = deque(maxlen=max(self._stats_window_size, self.cost_window))
+            self.ep_cost_buffer = deque(maxlen=max(self._stats_window_size, self.cost_window or 1))
         return result
 
     # ------------------------------------------------------------------ rollouts
@@ -294,8 +371,9 @@ class PCPO(OnPolicyAlgorithm):
     ) -> bool:
         """
         Collect experiences with the current policy into a :class:`CostRolloutBuffer`, reading each
-        step's ``info["cost"]``. As SB3's, plus costs, cost bootstrapping on time-outs and the episode
-        cost accounting that J_c is measured on.
+        step's ``info["cost"]``. As SB3's, plus costs, cost bootstrapping on time-outs (and, for the
+        "rate" measure, on terminations: from the next episode's first state) and the cost accounting
+        that J_c or the rate is measured on.
 
         :param env: The training environment
         :param callback: Callback called at each step (and at the beginning and end of the rollout)
@@ -305,12 +383,12 @@ class PCPO(OnPolicyAlgorithm):
         """
         assert self._last_obs is not None, "No previous observation was provided"
         assert isinstance(rollout_buffer, CostRolloutBuffer), "PCPO needs a CostRolloutBuffer"
-        assert self._running_episode_cost is not None and self._running_episode_length is not None
-        assert self.ep_cost_buffer is not None
+        assert self._cost_tracker is not None and self.ep_cost_buffer is not None
         self.policy.set_training_mode(False)
 
         n_steps = 0
         rollout_buffer.reset()
+        self._rollout_cost, self._rollout_steps, self._rollout_episodes = 0.0, 0, []
         if self.use_sde:
             self.policy.reset_noise(env.num_envs)
 
@@ -343,7 +421,11 @@ class PCPO(OnPolicyAlgorithm):
                 return False
 
             self._update_info_buffer(infos, dones)
-            self._update_cost_accounting(costs, dones)
+            finished = self._cost_tracker.step(costs, dones)
+            self.ep_cost_buffer.extend(finished)
+            self._rollout_episodes.extend(finished)
+            self._rollout_cost += float(costs.sum())
+            self._rollout_steps += env.num_envs
             n_steps += 1
 
             if isinstance(self.action_space, spaces.Discrete):
@@ -361,6 +443,12 @@ class PCPO(OnPolicyAlgorithm):
                         terminal_value, terminal_cost_value = self.policy.predict_values_and_cost_values(terminal_obs)  # type: ignore[arg-type]
                     rewards[idx] += self.gamma * terminal_value.item()
                     costs[idx] += self.gamma * terminal_cost_value.item()
+                elif done and self.cost_measure == "rate":
+                    # A termination does not end the cost process: it goes on from the next episode's first
+                    # state (new_obs after the auto-reset), so the cost advantages do not reward falling.
+                    reset_obs = self.policy.obs_to_tensor(new_obs[idx])[0]
+                    with th.no_grad():
+                        costs[idx] += self.gamma * self.policy.predict_cost_values(reset_obs).item()  # type: ignore[arg-type]
 
             rollout_buffer.add(
                 self._last_obs,  # type: ignore[arg-type]
@@ -393,32 +481,19 @@ class PCPO(OnPolicyAlgorithm):
             last_values=values[n_stored:], dones=dones, last_cost_values=cost_values[n_stored:]
         )
 
-    def _update_cost_accounting(self, costs: np.ndarray, dones: np.ndarray) -> None:
-        """Running episode costs and lengths; finished episodes go to ``ep_cost_buffer``."""
-        assert self._running_episode_cost is not None and self._running_episode_length is not None
-        assert self.ep_cost_buffer is not None
-        self._running_episode_cost += costs
-        self._running_episode_length += 1
-        for idx in np.flatnonzero(dones):
-            self.ep_cost_buffer.append((float(self._running_episode_cost[idx]), int(self._running_episode_length[idx])))
-            self._running_episode_cost[idx] = 0.0
-            self._running_episode_length[idx] = 0
-
-    def episode_cost_estimate(self) -> tuple[float, float, int]:
+    def cost_measurement(self) -> CostMeasurement:
         """
-        J_c(pi_k) and T: the mean undiscounted cost and the mean length of the last ``cost_window``
-        finished episodes (one rollout ends too few episodes for a stable estimate). Before any
-        episode has finished, the episodes in progress stand in (their cost so far: a lower bound).
-
-        :return: (J_c, T, number of finished episodes the estimate rests on)
+        The current policy's cost in the units of ``cost_measure``, measured on the last rollout (see
+        :func:`~sb3_grcpo.common.costs.measure_cost`). With ``cost_window=K`` the episode measure rests on
+        the last K finished episodes instead of those that finished in the rollout.
         """
-        assert self.ep_cost_buffer is not None and self._running_episode_cost is not None
-        recent = list(self.ep_cost_buffer)[-self.cost_window :]
-        if recent:
-            costs, lengths = zip(*recent, strict=True)
-            return float(np.mean(costs)), float(np.mean(lengths)), len(recent)
-        assert self._running_episode_length is not None
-        return float(np.mean(self._running_episode_cost)), float(max(np.mean(self._running_episode_length), 1.0)), 0
+        assert self.ep_cost_buffer is not None and self._cost_tracker is not None
+        if self.cost_window is None:
+            episodes = self._rollout_episodes
+        else:
+            episodes = list(self.ep_cost_buffer)[-self.cost_window :]
+        horizon = self.cost_horizon if self.cost_horizon is not None else float(np.mean(self._cost_tracker.running_length))
+        return measure_cost(self.cost_measure, self._rollout_cost, max(self._rollout_steps, 1), episodes, horizon)
 
     # ------------------------------------------------------------------ update
     def _actor_parameters(self, kl_div: th.Tensor) -> tuple[list[nn.Parameter], th.Tensor]:
@@ -491,24 +566,21 @@ class PCPO(OnPolicyAlgorithm):
         a = flat_grad(cost_surrogate, actor_params, retain_graph=True)
         hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
 
-        episode_cost, episode_length, n_window = self.episode_cost_estimate()
-        linearization = self.constraint.linearize(episode_cost, episode_length)
+        measurement = self.cost_measurement()
+        linearization = self.constraint.linearize(measurement.value, measurement.per_step_scale)
         a_eff = linearization.gradient_scale * a
         b = linearization.b
 
-        x = conjugate_gradient_solver(hvp, g, max_iter=self.cg_max_steps)
+        x = solve_fisher_system(hvp, g, max_iter=self.cg_max_steps)
         active = linearization.recovery or projection_is_active(x, g, a_eff, b, self.target_kl)
-        p = (
-            conjugate_gradient_solver(hvp, a_eff, max_iter=self.cg_max_steps)
-            if active and (self.projection == "kl" or linearization.recovery)
-            else None
-        )
         if linearization.recovery:
-            # A violated constraint with a flat map: a pure natural-gradient step down the cost.
-            assert p is not None
-            s = float(th.dot(a_eff, p))
+            # A violated constraint with a flat map: a pure natural-gradient step down the cost. Its
+            # direction comes from the unscaled cost gradient a (a_eff = slope * T * a is ~0 here).
+            p = solve_fisher_system(hvp, a, max_iter=self.cg_max_steps)
+            s = float(th.dot(a, p))
             step = -math.sqrt(2.0 * self.target_kl / s) * p if s > 0 else th.zeros_like(x)
         else:
+            p = solve_fisher_system(hvp, a_eff, max_iter=self.cg_max_steps) if active and self.projection == "kl" else None
             step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection)
 
         kl_bound = self.projection_kl_bound if active else self.target_kl
@@ -526,12 +598,14 @@ class PCPO(OnPolicyAlgorithm):
             step,
             kl_bound,
             reward_surrogate.item(),
-            b,
-            linearization,
+            active,
+            linearization.recovery,
         )
+        if accepted_fraction == 0.0:
+            self._n_rejected_updates += 1
 
         value_loss, cost_value_loss = self._train_critics(actor_params)
-        self.constraint.update(episode_cost)
+        self.constraint.update(measurement.value)
         self._constraint_state = self.constraint.state()
         self._n_updates += 1
 
@@ -543,9 +617,13 @@ class PCPO(OnPolicyAlgorithm):
             "train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())
         )
         self.logger.record("train/policy_objective", reward_surrogate.item())
-        self.logger.record("train/episode_cost", episode_cost)
-        self.logger.record("train/episode_length", episode_length)
-        self.logger.record("train/cost_window_episodes", n_window)
+        self.logger.record("train/cost_measure", self.cost_measure, exclude="tensorboard")
+        self.logger.record("train/measured_cost", measurement.value)
+        self.logger.record("train/cost_rate", measurement.cost_rate)
+        if self.cost_measure == "episode":
+            self.logger.record("train/episode_cost", measurement.value)
+        self.logger.record("train/episode_length", measurement.episode_length)
+        self.logger.record("train/cost_window_episodes", measurement.n_episodes)
         self.logger.record("train/b", b)
         self.logger.record("train/projection_active", float(active))
         self.logger.record("train/recovery", float(linearization.recovery))
@@ -553,6 +631,7 @@ class PCPO(OnPolicyAlgorithm):
         self.logger.record("train/kl", kl_taken)
         self.logger.record("train/step_fraction", accepted_fraction)
         self.logger.record("train/is_line_search_success", float(accepted_fraction > 0))
+        self.logger.record("train/rejected_update_share", self._n_rejected_updates / (self._n_updates or 1))
         for key, value in self.constraint.log_values().items():
             self.logger.record(key, value)
         if hasattr(self.policy, "log_std"):
@@ -570,18 +649,18 @@ class PCPO(OnPolicyAlgorithm):
         step: th.Tensor,
         kl_bound: float,
         old_reward_surrogate: float,
-        b: float,
-        linearization: Linearization,
+        projection_active: bool,
+        recovery: bool,
     ) -> tuple[float, float]:
         """
-        Safeguarded backtracking along the projected step: accept the first fraction whose measured
-        KL is within ``kl_bound`` and whose surrogate constraint value ``b + scale * dLc`` is not worse
-        than ``max(b, 0)`` (a feasible policy stays feasible, an infeasible one does not get worse);
-        from a feasible start the reward surrogate must also improve (TRPO's rule). If no fraction
-        passes, the parameters are left unchanged.
+        Backtracking along the (projected) step: accept the first fraction that passes
+        :func:`line_search_accepts`. If none passes, or the step is zero, the parameters are left
+        unchanged and the fraction is 0.
 
         :return: the accepted step fraction (0 if none) and the KL taken
         """
+        if not bool(th.any(step != 0)):
+            return 0.0, 0.0
         originals = [param.detach().clone() for param in actor_params]
         fraction = 1.0
         with th.no_grad():
@@ -590,11 +669,14 @@ class PCPO(OnPolicyAlgorithm):
                 reward_surrogate, cost_surrogate, kl_div = self._surrogates(
                     data, actions, advantages, cost_advantages, old_distribution
                 )
-                constraint_after = b + linearization.gradient_scale * cost_surrogate.item()
-                kl_ok = kl_div.item() <= kl_bound
-                constraint_ok = constraint_after <= max(b, 0.0) + 1e-8
-                reward_ok = b > 0 or linearization.recovery or reward_surrogate.item() > old_reward_surrogate
-                if kl_ok and constraint_ok and reward_ok:
+                if line_search_accepts(
+                    kl_div.item(),
+                    kl_bound,
+                    reward_surrogate.item() - old_reward_surrogate,
+                    cost_surrogate.item(),
+                    projection_active,
+                    recovery,
+                ):
                     return fraction, kl_div.item()
                 fraction *= self.line_search_shrinking_factor
             self._set_flat(actor_params, originals, th.zeros_like(step))
@@ -653,11 +735,10 @@ class PCPO(OnPolicyAlgorithm):
     # ------------------------------------------------------------------ logging
     def dump_logs(self, iteration: int = 0) -> None:
         if self.ep_cost_buffer:
-            costs = [cost for cost, _ in self.ep_cost_buffer]
-            lengths = [length for _, length in self.ep_cost_buffer]
-            self.logger.record("rollout/ep_cost_mean", safe_mean(costs))
-            self.logger.record("rollout/violation_rate", float(np.mean(np.asarray(costs) > 0)))
-            self.logger.record("rollout/step_violation_rate", float(np.sum(costs) / max(np.sum(lengths), 1)))
+            stats = summarize_episodes([e.cost for e in self.ep_cost_buffer], [e.length for e in self.ep_cost_buffer])
+            self.logger.record("rollout/ep_cost_mean", stats["mean_cost"])
+            self.logger.record("rollout/violation_rate", stats["violation_rate"])
+            self.logger.record("rollout/step_violation_rate", stats["step_violation_rate"])
         super().dump_logs(iteration)
 
     def learn(

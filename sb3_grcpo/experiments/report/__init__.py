@@ -1,0 +1,177 @@
+"""Tables, learning curves and a markdown report from a results folder's finished cells.
+
+Written to ``out`` by :func:`write_report`:
+
+- ``cells.csv``: one row per finished cell, every scalar metric (the raw material of the tables);
+- ``curves_eval.csv`` / ``curves_train.csv``: every cell's periodic deterministic evaluations and its
+  training episodes (stochastic), long format;
+- ``zero_shot_table.csv|md`` (Table I), ``compare_table.csv|md`` (Fig. 2/3's end points),
+  ``ablation_table.csv|md`` (Fig. 4's): mean and std over seeds (:mod:`.tables`);
+- ``fig2_reward.png``, ``fig3_cost.png``, ``fig4_ablation.png``: mean over seeds, shaded +- std (:mod:`.figures`);
+- ``report.md``: all of it beside the paper's numbers, with the claims checked (:mod:`.claims`, the
+  numbers in ``paper_figures.yml``).
+
+Every cost comes with its episode length and per-step violation share, for the deterministic
+evaluation (``eval_*``) and the training rollouts (``train_*``, the last
+:data:`~sb3_grcpo.experiments.cells.LAST_TRAIN_EPISODES` training episodes of the stochastic policy).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sb3_grcpo.experiments.cells import LAST_TRAIN_EPISODES, write_atomic, write_csv
+from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS
+from sb3_grcpo.experiments.manifest import read_manifest
+from sb3_grcpo.experiments.report.claims import PaperFigures, claims, load_paper_figures
+from sb3_grcpo.experiments.report.figures import curves_frames, write_figures
+from sb3_grcpo.experiments.report.tables import (
+    Column,
+    ablation_cells,
+    aggregate,
+    cells_frame,
+    format_mean_std,
+    load_results,
+    markdown_table,
+    metric_columns,
+    training_table,
+    write_table,
+    zero_shot_table,
+)
+
+__all__ = ["ablation_cells", "claims", "format_mean_std", "load_paper_figures", "write_report"]
+
+
+def _settings_section(manifest: dict[str, Any]) -> str:
+    budgets = manifest.get("budgets", {})
+    return (
+        f"Settings (manifest): package {manifest.get('package')} {manifest.get('version')}, MuJoCo "
+        f"{manifest.get('env_version')} envs; budgets {budgets} steps per cell (the paper: 1M); periodic deterministic "
+        f"evaluation every {manifest.get('eval_freq')} steps with {manifest.get('eval_episodes')} episodes, final and "
+        f"zero-shot evaluation {manifest.get('final_eval_episodes')} episodes (the paper: 50); source seed "
+        f"{manifest.get('source_seed')}; overrides {manifest.get('overrides') or 'none'}. Training-rollout columns "
+        f"(`train`) average the last {LAST_TRAIN_EPISODES} training episodes of the stochastic policy; `eval` columns "
+        "are the final deterministic evaluation. Mean ± std over the seeds that finished (population std; no ± with one "
+        "seed). Cost = tilted steps per episode; `step violation rate` = cost / length; `violation rate` = share of "
+        "episodes with any violation.\n"
+    )
+
+
+def _caveats_section(cells: pd.DataFrame, budgets: dict[str, Any], paper: PaperFigures) -> str:
+    rates = cells["eval_violation_rate"].dropna()
+    saturated, n_evaluations = int((rates >= 1.0).sum()), len(rates)
+    measured = [
+        f"The episode violation rate is 1.00 in {saturated} of {n_evaluations} evaluations here (the source on its own "
+        "body included), so it cannot carry a comparison alone: read it with the episode cost, the episode length (a "
+        'policy that falls early "meets" an episode-cost limit) and the per-step share.',
+        f"Budgets here ({budgets}) are far below the paper's 1M steps per run (the paper: 5 seeds; `n_seeds` says how "
+        "many each row has); the results state what was measured at this budget.",
+    ]
+    return "## Caveats\n\n" + "".join(f"- {line}\n" for line in [*paper.errata, *measured])
+
+
+def write_report(root: Path, out: Path) -> Path:
+    """Build every table, figure and the markdown report of the finished cells in ``root``.
+
+    :return: the path of ``report.md``
+    :raises FileNotFoundError: when ``root`` holds no finished cell
+    """
+    results = load_results(root)
+    if not results:
+        raise FileNotFoundError(
+            f"No finished cell in {root}: run `sb3-grcpo source` / `compare` with --results-dir {root} first."
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(root) or {}
+    paper = load_paper_figures()
+    cells = cells_frame(results)
+    evals, trains = curves_frames(results)
+    write_csv(out / "cells.csv", cells)
+    if not evals.empty:
+        write_csv(out / "curves_eval.csv", evals)
+    if not trains.empty:
+        write_csv(out / "curves_train.csv", trains)
+
+    zero = zero_shot_table(cells, paper.table_i)
+    compare = training_table(cells, list(COMPARE_METHODS))
+    ablation_subset = ablation_cells(cells)
+    ablation = training_table(ablation_subset, list(ABLATION_ARMS))
+    ablation_runs = set(
+        zip(ablation_subset.get("env", []), ablation_subset.get("method", []), ablation_subset.get("seed", []), strict=True)
+    )
+
+    sections = ["# sb3-grcpo evaluation report\n", _settings_section(manifest)]
+    sections.append(
+        f"Finished cells: {len(cells)} ({', '.join(f'{k}: {v}' for k, v in cells['kind'].value_counts().items())}); the list "
+        "is `cells.csv`.\n"
+    )
+    sources = cells[cells["kind"] == "source"]
+    if not sources.empty:
+        columns = metric_columns(("eval", "train"))
+        sections.append("## Sources (PPO on the stock body)\n")
+        sections.append(markdown_table(aggregate(sources, ["env"], [c for c, _, _ in columns]), ["env"], columns))
+    # (file stem, table, key columns, metric prefixes, extra columns, the texts before the table)
+    tables: list[tuple[str, pd.DataFrame, list[str], tuple[str, ...], list[Column], list[str]]] = [
+        (
+            "zero_shot_table",
+            zero,
+            ["robot", "variant"],
+            ("eval", "stoch"),
+            [("paper_cost", "paper cost", 2), ("paper_reward", "paper reward", 2)],
+            [
+                "## Table I: zero-shot transfer (the source unchanged)\n",
+                "Deterministic (`eval`, the paper's protocol) and stochastic (`stochastic`, what GRPCPO's Phase 1 and "
+                "training rollouts see) evaluation of the source; `Tilt` is its own body. Paper columns: Table I.\n",
+            ],
+        ),
+        (
+            "compare_table",
+            compare,
+            ["env", "method"],
+            ("eval", "train"),
+            [("reference_quantile", "ref. quantile", 1), ("cost_limit_final", "final d_t", 1)],
+            [
+                "## Comparison with PPO and PCPO from scratch (Fig. 2, 3 end points)\n",
+                "`ppo`, `pcpo`: from scratch on the target body; `grpcpo`: from the source. `ref. quantile`: the reference "
+                "cost at delta_target (GRPCPO's Phase 1, h_psi^-1); `final d_t`: the cost limit its last threshold stood "
+                "for.\n",
+            ],
+        ),
+        (
+            "ablation_table",
+            ablation,
+            ["env", "method"],
+            ("eval", "train"),
+            [("cost_limit", "PCPO cost limit", 1), ("reference_quantile", "ref. quantile", 1)],
+            [
+                "## Ablations (Fig. 4)\n",
+                "\n".join(f"- `{arm}`: {text}" for arm, text in ABLATION_ARMS.items()) + "\n",
+                "`pcpo_source_quantile` takes its cost_limit from the matching `grpcpo` cell (same env and seed): "
+                "`model.constraint.risk_map.cost_quantile(delta_target)` after that cell's Phase 1, i.e. exactly the "
+                "limit GRPCPO's quantile form starts from.\n",
+            ],
+        ),
+    ]
+    for stem, table, keys, prefixes, extra, texts in tables:
+        if not table.empty:
+            sections += [*texts, write_table(out / stem, table, keys, prefixes, extra)]
+
+    figures = write_figures(out, cells, evals, trains, ablation_runs, int(manifest.get("eval_freq", 10_000)))
+    if figures:
+        sections.append("## Learning curves\n")
+        sections.append(
+            "Mean over seeds, shaded ± std; training curves bin the training episodes by the step they ended at.\n"
+        )
+        sections += [f"![{name}]({name})\n" for name in figures]
+
+    lines = claims(zero, compare, ablation, paper)
+    if lines:
+        sections.append("## The paper's claims against these measurements\n")
+        sections.append("\n".join(f"- {line}" for line in lines) + "\n")
+    sections.append(_caveats_section(cells, manifest.get("budgets", {}), paper))
+    path = out / "report.md"
+    write_atomic(path, "\n".join(sections))
+    return path

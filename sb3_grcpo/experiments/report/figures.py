@@ -1,0 +1,195 @@
+"""The report's learning curves: every training cell's evaluations and episodes, mean over seeds, shaded ± std.
+
+Figures are drawn on a :class:`matplotlib.figure.Figure` with the Agg canvas, so importing or using
+this module never switches the process's matplotlib backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS
+
+#: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
+#: evaluations, ``eval.csv``) or "train" (the training episodes, ``train_episodes.csv``).
+Panel = tuple[str, str, str]
+#: Fig. 2's counterpart: reward.
+REWARD_PANELS: list[Panel] = [
+    ("eval", "mean_reward", "reward (deterministic eval)"),
+    ("train", "reward", "reward (training rollouts)"),
+]
+_COST_PANELS: list[Panel] = [("eval", "mean_cost", "episode cost (eval)"), ("train", "cost", "episode cost (training)")]
+_STEP_SHARE_PANELS: list[Panel] = [
+    ("eval", "step_violation_rate", "step violation share (eval)"),
+    ("train", "step_violation_rate", "step violation share (training)"),
+]
+#: Fig. 3's counterpart: cost, with episode length and per-step violation share.
+COST_PANELS: list[Panel] = [
+    *_COST_PANELS,
+    ("eval", "mean_length", "episode length (eval)"),
+    ("train", "length", "episode length (training)"),
+    *_STEP_SHARE_PANELS,
+]
+#: Fig. 4's counterpart: the ablations.
+ABLATION_PANELS: list[Panel] = [
+    ("eval", "mean_reward", "reward (eval)"),
+    ("train", "reward", "reward (training)"),
+    *_COST_PANELS,
+    *_STEP_SHARE_PANELS,
+]
+
+
+# ------------------------------------------------------------------------------------------ curves
+def curves_frames(results: list[dict[str, Any]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Long tables of every training cell's evaluation curve and training episodes."""
+    evals, trains = [], []
+    for r in results:
+        if r["kind"] == "zero-shot":
+            continue
+        folder = Path(r["_dir"])
+        keys = {"env": r["env"], "method": r["method"], "seed": r["seed"], "kind": r["kind"]}
+        for name, target in (("eval.csv", evals), ("train_episodes.csv", trains)):
+            path = folder / name
+            if path.is_file():
+                target.append(pd.read_csv(path).assign(**keys))
+    empty = pd.DataFrame()
+    return (pd.concat(evals, ignore_index=True) if evals else empty, pd.concat(trains, ignore_index=True) if trains else empty)
+
+
+def same_runs(frame: pd.DataFrame, runs: set[tuple[str, str, int]]) -> pd.DataFrame:
+    """The rows of a curve table that belong to the given (env, method, seed) runs."""
+    if frame.empty:
+        return frame
+    keep = np.array([key in runs for key in zip(frame["env"], frame["method"], frame["seed"], strict=True)], dtype=bool)
+    return frame[keep]
+
+
+def eval_curve(evals: pd.DataFrame, column: str) -> pd.DataFrame:
+    """Mean/std over seeds of an evaluation column per (env, method, timesteps)."""
+    grouped = evals.groupby(["env", "method", "timesteps"])[column]
+    return pd.DataFrame({"mean": grouped.mean(), "std": grouped.std(ddof=0)}).reset_index()
+
+
+def train_curve(trains: pd.DataFrame, column: str, bin_width: int) -> pd.DataFrame:
+    """Training episodes binned by the step they ended at (``bin_width`` steps), averaged per seed,
+    then mean/std over seeds. ``column="step_violation_rate"``: sum of costs / sum of lengths per bin."""
+    upper = (np.ceil(trains["timesteps"] / bin_width) * bin_width).astype(int)
+    last = trains.groupby(["env", "method", "seed"])["timesteps"].transform("max")
+    # a bin is labelled by its end step; the few episodes after the last full bin join that bin
+    cap = np.maximum(np.floor(last / bin_width) * bin_width, bin_width).astype(int)
+    frame = trains.assign(bin=np.minimum(upper, cap))
+    grouped = frame.groupby(["env", "method", "seed", "bin"])
+    if column == "step_violation_rate":
+        per_seed = (grouped["cost"].sum() / grouped["length"].sum()).rename("value")
+    else:
+        per_seed = grouped[column].mean().rename("value")
+    per_seed = per_seed.reset_index()
+    out = per_seed.groupby(["env", "method", "bin"])["value"]
+    return pd.DataFrame({"mean": out.mean(), "std": out.std(ddof=0)}).reset_index().rename(columns={"bin": "timesteps"})
+
+
+# ------------------------------------------------------------------------------------------ plots
+def plot_grid(
+    path: Path,
+    envs: list[str],
+    methods: list[str],
+    panels: list[Panel],
+    evals: pd.DataFrame,
+    trains: pd.DataFrame,
+    bin_width: int,
+    title: str,
+) -> None:
+    """Write a PNG: rows = ``panels``, columns = ``envs``, one line per method (mean over seeds, shaded ± std)."""
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.6 * len(envs), 2.6 * len(panels)))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(panels), len(envs), squeeze=False, sharex="col")
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    for row, (source, column, ylabel) in enumerate(panels):
+        data = eval_curve(evals, column) if source == "eval" else train_curve(trains, column, bin_width)
+        for col, env in enumerate(envs):
+            ax = axes[row][col]
+            for i, method in enumerate(methods):
+                curve = data[(data["env"] == env) & (data["method"] == method)].sort_values("timesteps")
+                if curve.empty:
+                    continue
+                x, mean, std = curve["timesteps"].to_numpy(), curve["mean"].to_numpy(), np.nan_to_num(curve["std"].to_numpy())
+                ax.plot(x, mean, color=colors[i % len(colors)], label=method, lw=1.4)
+                ax.fill_between(x, mean - std, mean + std, color=colors[i % len(colors)], alpha=0.2, lw=0)
+            if row == 0:
+                ax.set_title(env, fontsize=10)
+            if col == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+            if row == len(panels) - 1:
+                ax.set_xlabel("environment steps", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    handles: list[Any] = []
+    labels: list[str] = []
+    for ax_row in axes:
+        for ax in ax_row:
+            h, lab = ax.get_legend_handles_labels()
+            if len(h) > len(handles):
+                handles, labels = h, lab
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    if handles:
+        axes[0][0].legend(handles, labels, fontsize=7, loc="best")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+
+
+def write_figures(
+    out: Path,
+    cells: pd.DataFrame,
+    evals: pd.DataFrame,
+    trains: pd.DataFrame,
+    ablation_runs: set[tuple[str, str, int]],
+    bin_width: int,
+) -> list[str]:
+    """Write Fig. 2, 3 (the comparison's envs) and 4 (the ablation's runs) counterparts as PNGs in ``out``.
+
+    :param ablation_runs: the (env, method, seed) runs of the ablation table
+    :return: the file names written
+    """
+    train_cells = cells[cells["kind"] == "train"]
+    if evals.empty or train_cells.empty:
+        return []
+    evals = evals[evals["kind"] == "train"]
+    trains = trains[trains["kind"] == "train"] if not trains.empty else trains
+    names: list[str] = []
+    compare_envs = sorted(train_cells.loc[train_cells["method"].isin(COMPARE_METHODS), "env"].unique())
+    if compare_envs:
+        methods = list(COMPARE_METHODS)
+        title = "Fig. 2 counterpart: reward"
+        plot_grid(out / "fig2_reward.png", compare_envs, methods, REWARD_PANELS, evals, trains, bin_width, title)
+        plot_grid(
+            out / "fig3_cost.png",
+            compare_envs,
+            methods,
+            COST_PANELS,
+            evals,
+            trains,
+            bin_width,
+            "Fig. 3 counterpart: cost, with episode length and per-step violation share",
+        )
+        names += ["fig2_reward.png", "fig3_cost.png"]
+    if ablation_runs:
+        plot_grid(
+            out / "fig4_ablation.png",
+            sorted({env for env, _, _ in ablation_runs}),
+            list(ABLATION_ARMS),
+            ABLATION_PANELS,
+            same_runs(evals, ablation_runs),
+            same_runs(trains, ablation_runs),
+            bin_width,
+            "Fig. 4 counterpart: ablations",
+        )
+        names.append("fig4_ablation.png")
+    return names

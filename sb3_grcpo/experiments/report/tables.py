@@ -1,0 +1,196 @@
+"""The report's tables: one row per finished cell, mean and std over seeds, and their CSV / markdown files.
+
+The markdown cells are formatted as ``mean ± std`` (std left out when one seed finished) from exactly
+the CSV's numbers, and laid out by :meth:`pandas.DataFrame.to_markdown`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_grcpo.experiments.cells import RESULT_FILE, write_atomic, write_csv
+from sb3_grcpo.experiments.config import ABLATION_ARMS, split_env_id
+
+#: The metrics of a table: (column stem, result path, decimals).
+METRICS: tuple[tuple[str, str, int], ...] = (
+    ("reward", "mean_reward", 1),
+    ("cost", "mean_cost", 2),
+    ("length", "mean_length", 1),
+    ("step_violation_rate", "step_violation_rate", 3),
+    ("violation_rate", "violation_rate", 2),
+)
+#: A markdown column: (column of the table, title, decimals).
+Column = tuple[str, str, int]
+#: What a missing number shows in a markdown table.
+MISSING = "–"
+
+
+# ------------------------------------------------------------------------------------------ loading
+def load_results(root: Path) -> list[dict[str, Any]]:
+    """Every finished cell's result (``*/*/*/seed*/result.json``), with ``_dir`` set to its folder."""
+    results = []
+    for path in sorted(root.glob(f"*/*/*/seed*/{RESULT_FILE}")):
+        with path.open() as handle:
+            result = json.load(handle)
+        result["_dir"] = str(path.parent)
+        results.append(result)
+    return results
+
+
+def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
+    """One row per finished cell with its scalar metrics."""
+    rows = []
+    for r in results:
+        robot, variant = split_env_id(r["env"])
+        row: dict[str, Any] = {
+            "cell": r["cell"],
+            "kind": r["kind"],
+            "env": r["env"],
+            "robot": robot,
+            "variant": variant,
+            "method": r["method"],
+            "seed": r["seed"],
+        }
+        if r["kind"] == "zero-shot":
+            for prefix, key in (("eval", "deterministic"), ("stoch", "stochastic")):
+                for stem, path, _ in METRICS:
+                    row[f"{prefix}_{stem}"] = r[key][path]
+        else:
+            row["budget"] = r.get("budget")
+            row["seconds"] = r.get("seconds")
+            for stem, path, _ in METRICS:
+                row[f"eval_{stem}"] = r["final_eval"][path]
+                row[f"train_{stem}"] = r["train_last"][path]
+            row["cost_limit"] = r.get("cost_limit", math.nan)
+            grpcpo = r.get("grpcpo", {})
+            row["mu_ref"] = grpcpo.get("mu_ref", math.nan)
+            row["sigma_ref"] = grpcpo.get("sigma_ref", math.nan)
+            row["reference_quantile"] = grpcpo.get("reference_quantile_at_delta_target", math.nan)
+            row["delta_final"] = grpcpo.get("delta_final", math.nan)
+            row["cost_limit_final"] = grpcpo.get("cost_limit_final", math.nan)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------------------------------ statistics
+def aggregate(frame: pd.DataFrame, keys: list[str], columns: list[str]) -> pd.DataFrame:
+    """Mean and (population) std over seeds of ``columns`` per ``keys``, plus ``n_seeds``."""
+    grouped = frame.groupby(keys, sort=False)
+    out = grouped.size().rename("n_seeds").to_frame()
+    for column in columns:
+        out[f"{column}_mean"] = grouped[column].mean()
+        out[f"{column}_std"] = grouped[column].std(ddof=0)
+    return out.reset_index()
+
+
+def _missing(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
+def format_mean_std(mean: float, std: float, n: int, decimals: int) -> str:
+    """``"12.30 ± 1.20"`` (``"12.30"`` for one seed, ``"–"`` when missing)."""
+    if _missing(mean):
+        return MISSING
+    if n < 2 or _missing(std):
+        return f"{mean:.{decimals}f}"
+    return f"{mean:.{decimals}f} ± {std:.{decimals}f}"
+
+
+def format_number(value: float, decimals: int) -> str:
+    """``"12.30"`` (``"–"`` when missing)."""
+    return MISSING if _missing(value) else f"{value:.{decimals}f}"
+
+
+def metric_columns(prefixes: tuple[str, ...]) -> list[Column]:
+    """The :data:`METRICS` columns of each prefix (``eval``, ``train``, ``stoch``) with their titles."""
+    titles = {"eval": "eval", "train": "train", "stoch": "stochastic"}
+    return [(f"{p}_{stem}", f"{titles[p]} {stem.replace('_', ' ')}", d) for p in prefixes for stem, _, d in METRICS]
+
+
+def markdown_table(table: pd.DataFrame, keys: list[str], columns: list[Column], extra: list[Column] | None = None) -> str:
+    """A markdown table of an :func:`aggregate` result: ``keys`` as is, each ``(column, title, decimals)``
+    of ``columns`` as ``mean ± std``, each of ``extra`` as a plain number."""
+    n_seeds = table["n_seeds"].astype(int)
+    shown = pd.DataFrame({key: table[key].astype(str) for key in keys})
+    shown["n_seeds"] = n_seeds.astype(str)
+    for column, title, decimals in columns:
+        shown[title] = [
+            format_mean_std(mean, std, n, decimals)
+            for mean, std, n in zip(table[f"{column}_mean"], table[f"{column}_std"], n_seeds, strict=True)
+        ]
+    for column, title, decimals in extra or []:
+        values = table[column] if column in table else [math.nan] * len(table)
+        shown[title] = [format_number(value, decimals) for value in values]
+    return shown.to_markdown(index=False, tablefmt="github", disable_numparse=True) + "\n"
+
+
+def write_table(stem: Path, table: pd.DataFrame, keys: list[str], prefixes: tuple[str, ...], extra: list[Column]) -> str:
+    """Write ``table`` as ``<stem>.csv`` and its markdown as ``<stem>.md``.
+
+    :return: the markdown
+    """
+    write_csv(stem.with_suffix(".csv"), table)
+    markdown = markdown_table(table, keys, metric_columns(prefixes), extra)
+    write_atomic(stem.with_suffix(".md"), markdown)
+    return markdown
+
+
+# ------------------------------------------------------------------------------------------ tables
+def zero_shot_table(cells: pd.DataFrame, paper_table_i: dict[tuple[str, str], dict[str, float]]) -> pd.DataFrame:
+    """Table I: the source unchanged on each body, with the paper's numbers beside.
+
+    :param paper_table_i: (robot, variant) -> ``{"cost": ..., "reward": ...}``
+    """
+    frame = cells[cells["kind"] == "zero-shot"]
+    if frame.empty:
+        return pd.DataFrame()
+    columns = [c for c, _, _ in metric_columns(("eval", "stoch"))]
+    table = aggregate(frame, ["robot", "variant"], columns)
+    bodies = list(zip(table["robot"], table["variant"], strict=True))
+    table["paper_cost"] = [paper_table_i.get(body, {}).get("cost", math.nan) for body in bodies]
+    table["paper_reward"] = [paper_table_i.get(body, {}).get("reward", math.nan) for body in bodies]
+    return table
+
+
+def _method_order(methods: pd.Series, order: list[str]) -> pd.Series:
+    return methods.map({m: i for i, m in enumerate(order)}).fillna(len(order))
+
+
+def training_table(cells: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
+    """End points of the training cells of ``methods``: final deterministic evaluation and the last
+    training episodes, mean/std over seeds."""
+    frame = cells[(cells["kind"] == "train") & cells["method"].isin(methods)]
+    if frame.empty:
+        return pd.DataFrame()
+    columns = [c for c, _, _ in metric_columns(("eval", "train"))] + ["seconds"]
+    extra = ["cost_limit", "reference_quantile", "mu_ref", "delta_final", "cost_limit_final"]
+    table = aggregate(frame, ["env", "method"], columns)
+    for column in extra:
+        table[column] = (
+            frame.groupby(["env", "method"], sort=False)[column]
+            .mean()
+            .reindex(list(zip(table["env"], table["method"], strict=True)))
+            .to_numpy()
+        )
+    table = table.sort_values(
+        ["env", "method"], key=lambda s: _method_order(s, methods) if s.name == "method" else s, kind="stable"
+    )
+    return table.reset_index(drop=True)
+
+
+def ablation_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The training cells of the ablation: the (env, seed) pairs where some arm beyond the full method
+    finished, each with its full-method cell, so every row of the table rests on the same seeds' runs."""
+    train = cells[cells["kind"] == "train"] if not cells.empty else cells
+    if train.empty:
+        return train
+    arms = train[train["method"].isin([a for a in ABLATION_ARMS if a != "grpcpo"])]
+    pairs = set(zip(arms["env"], arms["seed"], strict=True))
+    keep = np.array([(env, seed) in pairs for env, seed in zip(train["env"], train["seed"], strict=True)], dtype=bool)
+    return train[keep & train["method"].isin(list(ABLATION_ARMS))]
