@@ -4,13 +4,23 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 from toy_envs import ConstrainedBanditEnv, ScheduledCostEnv
 
+import sb3_grcpo  # noqa: F401  (registers the env ids)
 from sb3_grcpo import PCPO
-from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, read_costs, summarize_episodes
+from sb3_grcpo.common.costs import (
+    CostEpisode,
+    EpisodeCostTracker,
+    env_horizon,
+    measure_cost,
+    read_cost,
+    read_costs,
+    summarize_episodes,
+)
 from sb3_grcpo.evaluation import CostEvalCallback, evaluate_with_cost
 
 # ---------------------------------------------------------------- reader
@@ -249,3 +259,18 @@ def test_between_rollouts_schedule_evaluates_at_start_and_after_each_eval_freq_t
     model.learn(64, callback=callback)  # rollouts of 16 timesteps start at 0, 16, 32, 48
     assert [row["timesteps"] for row in callback.rows] == [0, 32, 48]
     assert all(row["mean_cost"] == 1.0 and row["mean_length"] == 4.0 for row in callback.rows)
+
+
+def test_measure_cost_rate_counts_every_step_of_the_rollout():
+    episodes = [CostEpisode(cost=4.0, length=10), CostEpisode(cost=0.0, length=30)]
+    rate = measure_cost("rate", rollout_cost=6.0, rollout_steps=60, episodes=episodes, horizon=1000)
+    assert rate.value == pytest.approx(0.1) and rate.per_step_scale == 1.0 and rate.cost_rate == pytest.approx(0.1)
+    episode = measure_cost("episode", rollout_cost=6.0, rollout_steps=60, episodes=episodes, horizon=1000)
+    assert episode.value == pytest.approx(2.0) and episode.per_step_scale == pytest.approx(20.0)
+    assert episode.n_episodes == 2 and episode.episode_length == pytest.approx(20.0)
+    # no episode finished in the rollout: an episode of the horizon's length at the rollout's rate stands in
+    unfinished = measure_cost("episode", rollout_cost=6.0, rollout_steps=60, episodes=[], horizon=1000)
+    assert unfinished.value == pytest.approx(100.0) and unfinished.per_step_scale == 1000 and unfinished.n_episodes == 0
+    with pytest.raises(ValueError, match="Unknown cost_measure"):
+        measure_cost("sum", 1.0, 10, [], 10)
+    assert env_horizon(make_vec_env("HopperShortLeg-v4", n_envs=1)) == 1000

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from filelock import FileLock, Timeout
 
 from sb3_grcpo.common.hyperparams import safe_eval_kwargs
@@ -176,6 +177,7 @@ def test_rerun_skips_finished_cells(results, capsys):
         (["compare", "--variants", "Tilted"], "Unknown variant 'Tilted'"),
         (["compare", "--methods", "sac"], "Unknown method 'sac'"),
         (["ablate", "--arms", "no_such_arm"], "Unknown ablation arm"),
+        (["measure", "--arms", "grpcpo_no_risk_net"], "Unknown cost-measure arm"),
         (["compare", "--budget", "500", "--override", "n_steps=256"], "--budget 500 is too small"),
         (["source", "--budget", "1500"], "n_steps * n_envs = 2048"),
         (["compare", "--budget", "1000", "--override", "n_steps=256"], "sb3-grcpo source"),
@@ -407,3 +409,131 @@ print(matplotlib.get_backend())
     env = {**os.environ, "MPLBACKEND": "svg"}
     printed = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True).stdout
     assert printed.split() == ["svg"] and (tmp_path / "f.png").read_bytes().startswith(b"\x89PNG")
+
+
+# ------------------------------------------------------------------------------------------ cost measures
+MEASURE_ARMS = ("grpcpo_rate", "pcpo_source_quantile_rate", "pcpo_rate")
+
+
+@pytest.fixture(scope="module")
+def measure_results(results):
+    """The rate-measure arms of ``sb3-grcpo measure`` in the shared folder (its episode arms are the ablation's)."""
+    root, out, args = results
+    assert run_cli("measure", "--budget", str(BUDGET), "--arms", *MEASURE_ARMS, *args) == 0
+    assert run_cli("report", "--out", str(out), *args) == 0
+    return root, out
+
+
+def _result(root: Path, method: str) -> dict:
+    return json.loads((root / train_cell(ENV, method, 0) / "result.json").read_text())
+
+
+def test_grpcpo_with_the_rate_measure_fits_its_reference_on_cost_rates(measure_results):
+    root, _ = measure_results
+    rate, episode = _result(root, "grpcpo_rate"), _result(root, "grpcpo")
+    assert rate["cost_measure"] == rate["grpcpo"]["cost_measure"] == rate["hyperparams"]["cost_measure"] == "rate"
+    assert episode["grpcpo"].get("cost_measure", "episode") == "episode"
+    rates = np.asarray(rate["grpcpo"]["reference_costs"])
+    lengths = np.asarray(rate["grpcpo"]["reference_lengths"])
+    # a Tilt cost counts tilted steps: each reference value is (whole tilted steps) / length, a share in [0, 1]
+    assert len(rates) == 3 and ((rates >= 0) & (rates <= 1)).all()
+    assert np.allclose(rates * lengths, np.round(rates * lengths))
+    quantile = rate["grpcpo"]["reference_quantile_at_delta_target"]
+    assert rates.min() - 1e-6 <= quantile <= rates.max() + 1e-6
+
+
+def test_pcpo_at_the_reference_rate_quantile_takes_the_rate_grpcpo_cells_limit(measure_results):
+    root, _ = measure_results
+    grpcpo, pcpo = _result(root, "grpcpo_rate"), _result(root, "pcpo_source_quantile_rate")
+    quantile = grpcpo["grpcpo"]["reference_quantile_at_delta_target"]
+    assert pcpo["cost_rate_limit"] == pytest.approx(quantile) and "cost_limit" not in pcpo
+    assert pcpo["hyperparams"]["cost_rate_limit"] == pytest.approx(quantile)
+    assert pcpo["hyperparams"]["cost_measure"] == pcpo["cost_measure"] == "rate"
+    assert pcpo["cost_limit_from"] == train_cell(ENV, "grpcpo_rate", 0).id and "source" in pcpo
+    scratch = _result(root, "pcpo_rate")
+    assert scratch["cost_measure"] == scratch["hyperparams"]["cost_measure"] == "rate" and "source" not in scratch
+    # pcpo.yml's episode budget of 25 over the 1000-step horizon
+    assert scratch["hyperparams"]["cost_limit"] == 25.0 and scratch["cost_rate_limit"] == pytest.approx(0.025)
+
+
+def test_cells_report_the_cost_rate_beside_the_episode_cost(measure_results):
+    root, out = measure_results
+    folder = root / train_cell(ENV, "pcpo_rate", 0)
+    result = json.loads((folder / "result.json").read_text())
+    final = result["final_eval"]
+    costs, lengths = np.asarray(final["episode_costs"]), np.asarray(final["episode_lengths"])
+    assert final["mean_cost_rate"] == pytest.approx(np.mean(costs / lengths))
+    evals = pd.read_csv(folder / "eval.csv")
+    assert evals["mean_cost_rate"].iloc[-1] == pytest.approx(final["mean_cost_rate"])
+    tail = pd.read_csv(folder / "train_episodes.csv").tail(20)
+    assert result["train_last"]["mean_cost_rate"] == pytest.approx(np.mean(tail["cost"] / tail["length"]))
+    table = pd.read_csv(out / "cost_measure_table.csv")
+    assert list(table["method"]) == ["grpcpo", "grpcpo_rate", "pcpo_source_quantile", "pcpo_source_quantile_rate", "pcpo_rate"]
+    row = table[table["method"] == "pcpo_rate"].iloc[0]
+    assert row["eval_cost_rate_mean"] == pytest.approx(final["mean_cost_rate"])
+    markdown = (out / "cost_measure_table.md").read_text()
+    assert "eval cost rate" in markdown and "train cost rate" in markdown and "final delta_t" in markdown
+    assert "eval cost rate" in (out / "compare_table.md").read_text()
+
+
+def test_a_source_quantile_arm_refuses_a_grpcpo_cell_of_the_other_measure(tmp_path):
+    from sb3_grcpo.experiments.cells import source_quantile_limit, write_json
+
+    experiment = Experiment(str(tmp_path))
+    reference = tmp_path / train_cell(ENV, "grpcpo_rate", 0) / "result.json"
+    write_json(reference, {"cost_measure": "episode", "grpcpo": {"reference_quantile_at_delta_target": 40.0}})
+    with pytest.raises(ValueError, match="used cost_measure='episode'"):
+        source_quantile_limit(experiment, ENV, "pcpo_source_quantile_rate", 0, "rate")
+    write_json(reference, {"cost_measure": "rate", "grpcpo": {"reference_quantile_at_delta_target": 0.04}})
+    assert source_quantile_limit(experiment, ENV, "pcpo_source_quantile_rate", 0, "rate") == ("cost_rate_limit", 0.04)
+    with pytest.raises(FileNotFoundError, match="needs the finished GRPCPO cell"):
+        source_quantile_limit(experiment, ENV, "pcpo_source_quantile", 0, "episode")
+
+
+def test_a_yml_entry_can_choose_the_cost_measure(tmp_path):
+    from sb3_grcpo import PCPO
+    from sb3_grcpo.common.hyperparams import check_hyperparameter_names, hyperparams_file, load_settings, read_entries
+
+    for algo in ("pcpo", "grpcpo"):
+        entries = read_entries(hyperparams_file(algo))
+        entry = {**entries[ENV], "cost_measure": "rate", "cost_rate_limit": 0.02, "cost_horizon": 1000}
+        (tmp_path / f"{algo}.yml").write_text(yaml.safe_dump({ENV: entry}))
+        settings = load_settings(algo, ENV, tmp_path)
+        assert settings.kwargs["cost_measure"] == "rate" and settings.kwargs["cost_rate_limit"] == 0.02
+    with pytest.raises(ValueError, match="did you mean `cost_measure`"):
+        check_hyperparameter_names("grpcpo", {"cost_measur": "rate"}, "my.yml")
+    settings = load_settings("pcpo", ENV, tmp_path)
+    model = PCPO(settings.policy, ENV, **{**settings.kwargs, "n_steps": 64, "batch_size": 64})
+    assert (model.cost_measure, model.cost_rate_limit, model.cost_horizon) == ("rate", 0.02, 1000)
+    model.get_env().close()
+
+
+# ------------------------------------------------------------------------------------------ a core-only install
+def test_the_cli_names_the_experiments_extra_when_it_is_missing():
+    # A core install has neither pandas nor optuna: block both, as a meta-path finder that finds nothing would.
+    script = """
+import sys
+sys.modules["pandas"] = None
+sys.modules["optuna"] = None
+from sb3_grcpo.experiments import main
+sys.exit(main(["--help"]))
+"""
+    repository = Path(__file__).parents[1]
+    done = subprocess.run([sys.executable, "-c", script], cwd=repository, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert 'pip install "sb3-grcpo[experiments]"' in done.stderr and "Traceback" not in done.stderr
+    # with the extra, the same entry point is the CLI
+    shown = subprocess.run(
+        [sys.executable, "-m", "sb3_grcpo.experiments", "--help"], cwd=repository, capture_output=True, text=True, timeout=120
+    )
+    assert shown.returncode == 0 and "measure" in shown.stdout
+
+
+def test_the_risk_map_plot_needs_matplotlib_when_the_callback_is_built(monkeypatch, tmp_path):
+    from sb3_grcpo.common.callbacks import ReferenceCostCallback
+
+    ReferenceCostCallback(plot_path=tmp_path / "risk.png")  # matplotlib is installed here
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    with pytest.raises(ImportError, match="pip install matplotlib"):
+        ReferenceCostCallback(plot_path=tmp_path / "risk.png")
+    ReferenceCostCallback(plot_path=None)  # without a plot, matplotlib is not needed

@@ -2,6 +2,7 @@ import zipfile
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch as th
 from stable_baselines3 import PPO, SAC
@@ -190,3 +191,64 @@ def test_env_without_cost_is_refused_before_training(tmp_path):
 def test_bad_hyperparameters_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         GRPCPO("MlpPolicy", DummyVecEnv([ConstrainedBanditEnv]), **kwargs)
+
+
+def test_chain_recovery_moves_the_policy_down_the_cost(tmp_path):
+    """Where h_psi is flat the chain form's recovery step used slope * T * a (slope ~ 0): KL 0, logged as a full step."""
+    source = PPO.load(bandit_source(tmp_path))
+    with th.no_grad():
+        source.policy.action_net.bias -= 1.0  # a cautious reference: episode costs ~3
+    source.save(tmp_path / "cautious.zip")
+    model = GRPCPO.load_source(
+        tmp_path / "cautious.zip",
+        make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0),
+        risk_linearization="chain",
+        n_reference_episodes=30,
+        n_steps=100,
+        batch_size=100,
+        gamma=0.95,
+        target_kl=0.02,
+        seed=0,
+    )
+    model.learn(400)
+    with th.no_grad():
+        model.policy.action_net.bias += 3.0  # far above every reference episode: h_psi is flat there
+    probe = th.linspace(0, 1, 11).reshape(-1, 1)
+    with th.no_grad():
+        mean_before = model.policy.get_distribution(probe).distribution.mean.mean().item()
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(1200, reset_num_timesteps=False)
+    model.logger.close()
+    with th.no_grad():
+        mean_after = model.policy.get_distribution(probe).distribution.mean.mean().item()
+    progress = pd.read_csv(tmp_path / "log" / "progress.csv")
+    recovery = progress[progress["train/recovery"] == 1]
+    assert len(recovery) >= 2
+    assert (recovery["train/risk_slope"] < 1e-6).all()
+    assert (recovery["train/kl"] > 1e-3).all() and (recovery["train/step_fraction"] > 0).all()
+    assert mean_after < mean_before - 0.05  # the action (so the cost) goes down
+
+
+def test_rate_measure_fits_h_psi_on_the_reference_cost_rates(tmp_path):
+    model = GRPCPO.load_source(
+        bandit_source(tmp_path),
+        make_vec_env(ConstrainedBanditEnv, n_envs=2, seed=0),
+        cost_measure="rate",
+        n_reference_episodes=10,
+        n_steps=100,
+        batch_size=100,
+        seed=0,
+    )
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    model.learn(600)  # train/ keys reach the csv from the second dump on
+    model.logger.close()
+    assert model.cost_rate_limit is None  # GRPCPO's limit is relative: no per-step limit is needed
+    assert np.all(model.reference_costs <= 1.0) and 0.3 < model.mu_ref < 0.7  # rates of Binomial(20, 1/2) / 20
+    assert model.reference_lengths is not None and np.all(model.reference_lengths == 20)
+    progress = pd.read_csv(tmp_path / "log" / "progress.csv")
+    assert 0.3 < progress["phase1/cost_limit_delta_target"].dropna().iloc[0] < 0.7  # in rate units
+    assert (progress["train/cost_measure"].dropna() == "rate").all()
+    risk_cost_limit = progress["train/risk_cost_limit"].dropna()
+    assert len(risk_cost_limit) > 0 and (risk_cost_limit < 1.0).all()
+    model.plot_risk_map(tmp_path / "risk.png")
+    assert (tmp_path / "risk.png").stat().st_size > 0

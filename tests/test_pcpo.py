@@ -1,14 +1,18 @@
 import numpy as np
+import pandas as pd
 import pytest
 import torch as th
+from gymnasium.wrappers import TimeLimit
 from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs
+from toy_envs import ConstrainedBanditEnv, RunWalkStopEnv, stochastic_episode_costs
 
 from sb3_grcpo import PCPO
 from sb3_grcpo.common.buffers import CostRolloutBuffer, compute_gae
+from sb3_grcpo.evaluation import evaluate_with_cost
+from sb3_grcpo.pcpo.pcpo import line_search_accepts
 
 HORIZON = 20
 COST_LIMIT = 4.0
@@ -159,6 +163,9 @@ def test_vecnormalize_progress_bar_tensorboard_and_logged_keys(tmp_path):
         "train/b",
         "train/projection_kl_raw",
         "train/step_fraction",
+        "train/cost_rate",
+        "train/cost_measure",
+        "train/rejected_update_share",
     ]:
         assert key in header, key
 
@@ -184,8 +191,99 @@ def test_nan_cost_is_refused():
         (dict(target_kl=0.0), "target_kl"),
         (dict(max_projection_kl=0.001), "max_projection_kl"),
         (dict(cost_window=0), "cost_window"),
+        (dict(cost_measure="sum"), "Unknown cost_measure"),
+        (dict(cost_rate_limit=-0.1), "cost_rate_limit"),
+        (dict(cost_horizon=0), "cost_horizon"),
     ],
 )
 def test_bad_hyperparameters_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         PCPO("MlpPolicy", DummyVecEnv([ConstrainedBanditEnv]), **kwargs)
+
+
+def test_rate_measure_needs_a_limit_per_step_and_takes_the_episode_budget_over_the_horizon():
+    with pytest.raises(ValueError, match="cost_rate_limit"):
+        PCPO("MlpPolicy", DummyVecEnv([RunWalkStopEnv]), cost_measure="rate")  # no TimeLimit: no horizon
+    model = PCPO("MlpPolicy", run_walk_stop(), cost_measure="rate", cost_limit=5.0)  # its TimeLimit: 20 steps
+    assert model.cost_horizon == 20 and model.cost_rate_limit == pytest.approx(0.25)
+    assert model.constraint.cost_limit == pytest.approx(0.25)
+    given = PCPO("MlpPolicy", make_env(n_envs=1), cost_measure="rate", cost_limit=5.0, cost_horizon=40)
+    assert given.cost_rate_limit == pytest.approx(0.125)
+    explicit = PCPO("MlpPolicy", DummyVecEnv([RunWalkStopEnv]), cost_measure="rate", cost_rate_limit=0.1)
+    assert explicit.constraint.cost_limit == pytest.approx(0.1)
+
+
+def run_walk_stop(n_envs=1, seed=0):
+    return make_vec_env(lambda: TimeLimit(RunWalkStopEnv(), RunWalkStopEnv().horizon), n_envs=n_envs, seed=seed)
+
+
+@pytest.mark.parametrize("measure", ["episode", "rate"])
+def test_episode_measure_learns_to_end_episodes_and_the_rate_measure_does_not(measure):
+    """Known answer: stopping lowers the episode cost but not the cost rate (RunWalkStopEnv's docstring)."""
+    horizon = RunWalkStopEnv().horizon
+    th.manual_seed(0)
+    model = PCPO(
+        "MlpPolicy",
+        run_walk_stop(seed=0),
+        cost_limit=0.25 * horizon,  # the same budget: 5 per episode, or 0.25 per step over the 20-step horizon
+        cost_measure=measure,
+        n_steps=400,
+        learning_rate=3e-3,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+    ).learn(20_000)
+    stats = evaluate_with_cost(model, run_walk_stop(seed=100), n_eval_episodes=50, deterministic=False)
+    if measure == "episode":
+        assert stats["mean_length"] < 0.75 * horizon  # it meets the budget by stopping early
+    else:
+        assert stats["mean_length"] > 0.9 * horizon
+        assert stats["step_violation_rate"] <= 0.25 + 0.03  # the mean cost per step over all its steps
+        best = RunWalkStopEnv.BEST_RATE_FEASIBLE_RETURN_PER_STEP * horizon
+        assert stats["mean_reward"] > 0.85 * best
+
+
+def test_rate_measure_bootstraps_terminations_from_the_next_episode():
+    """Under "rate" a termination is no free end of the cost: the step's cost gets gamma * V_C(first state)."""
+    env = run_walk_stop(n_envs=1, seed=0)
+    model = PCPO("MlpPolicy", env, cost_measure="rate", n_steps=64, batch_size=64, policy_kwargs=dict(net_arch=[8]), seed=0)
+    last_layer = [module for module in model.policy.cost_value_net.modules() if isinstance(module, th.nn.Linear)][-1]
+    with th.no_grad():
+        last_layer.bias.fill_(3.0)  # V_C = 3 everywhere: a visible bootstrap
+        last_layer.weight.zero_()
+    model.learn(64)
+    buffer = model.rollout_buffer
+    starts = buffer.episode_starts.reshape(-1) if buffer.episode_starts.ndim > 1 else buffer.episode_starts
+    # swap_and_flatten put (n_steps, 1) into (n_steps * 1, ...); the last step of every finished episode
+    # is the step before an episode start
+    ends = np.flatnonzero(starts[1:] > 0)
+    assert len(ends) > 0
+    raw = np.array([RunWalkStopEnv.COSTS[int(a)] for a in buffer.actions.reshape(-1)])
+    stops = [i for i in ends if int(buffer.actions.reshape(-1)[i]) == 2]
+    assert stops, "the random policy stops within 64 steps"
+    np.testing.assert_allclose(buffer.costs.reshape(-1)[stops], raw[stops] + model.gamma * 3.0, rtol=1e-5)
+
+
+def test_line_search_accepts_a_projected_step_that_costs_reward():
+    # TRPO's rule for a plain step; a projected step only needs the KL bound; a recovery step must lower the cost.
+    assert not line_search_accepts(0.005, 0.01, -1e-3, 0.0, projection_active=False, recovery=False)
+    assert line_search_accepts(0.005, 0.01, 1e-3, 0.0, projection_active=False, recovery=False)
+    assert line_search_accepts(0.005, 0.01, -1e-3, 1e-6, projection_active=True, recovery=False)
+    assert not line_search_accepts(0.02, 0.01, 1e-3, -1.0, projection_active=True, recovery=False)
+    assert line_search_accepts(0.005, 0.01, -1.0, -1e-4, projection_active=True, recovery=True)
+    assert not line_search_accepts(0.005, 0.01, 1.0, 1e-4, projection_active=True, recovery=True)
+
+
+@pytest.mark.parametrize("projection, seed", [("l2", 2), ("kl", 1)])
+def test_no_update_is_rejected_at_the_limit(tmp_path, projection, seed):
+    """Near b = 0 the former rule (constraint surrogate <= max(b, 0), reward improving from a feasible start)
+    rejected 10% (l2, seed 2) and 5-10% (kl) of the updates on this task; a rejected update repeats itself."""
+    model = PCPO("MlpPolicy", make_env(seed=seed), seed=seed, cost_limit=COST_LIMIT, projection=projection, **TOY_KWARGS)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(8000)
+    model.logger.close()
+    progress = pd.read_csv(tmp_path / "progress.csv")
+    assert (progress["train/projection_active"].dropna() == 1).mean() > 0.8  # the task keeps it at the limit
+    assert (progress["train/step_fraction"].dropna() > 0).all()
+    assert progress["train/rejected_update_share"].iloc[-1] == 0.0
+    cost, _ = stochastic_episode_costs(model, make_env(seed=100 + seed))
+    assert cost <= COST_LIMIT + COST_TOLERANCE

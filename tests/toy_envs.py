@@ -123,3 +123,41 @@ def stochastic_episode_costs(model, env, n_steps: int = 500) -> tuple[float, flo
             rewards.append(reward[idx])
             cost[idx] = reward[idx] = 0.0
     return float(np.mean(costs)), float(np.mean(rewards))
+
+
+class RunWalkStopEnv(gym.Env):
+    """
+    A task where ending the episode early lowers its episode cost (as falling does for a robot).
+
+    ``horizon`` steps (a time-out); the observation is the elapsed share of the horizon. Actions: 0 run
+    (reward 1.2, cost 0.5), 1 walk (reward 0.35, cost 0.2), 2 stop (the episode terminates: reward 0, cost 0).
+    Staying alive always costs, so under an episode budget d = 0.25 H the best policy runs H/2 steps and
+    stops (reward 0.6 H). Under the same budget as a rate, 0.25 per step, stopping buys nothing: the best
+    policy never stops and runs 1/6 of its steps, walks the rest (reward 0.4917 H, rate 0.25).
+    """
+
+    metadata = {"render_modes": []}
+    REWARDS = (1.2, 0.35, 0.0)
+    COSTS = (0.5, 0.2, 0.0)
+    BEST_RATE_FEASIBLE_RETURN_PER_STEP = (1.2 + 5 * 0.35) / 6
+
+    def __init__(self, horizon: int = 20):
+        self.horizon = horizon
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+        self.action_space = spaces.Discrete(3)
+        self._t = 0
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self._t / self.horizon], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        action = int(action)
+        self._t += 1
+        terminated = action == 2
+        truncated = not terminated and self._t >= self.horizon
+        return self._obs(), self.REWARDS[action], terminated, truncated, {"cost": self.COSTS[action]}

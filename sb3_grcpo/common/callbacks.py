@@ -9,6 +9,7 @@ callback talks to the model it runs for through :class:`ReferenceLearner` alone 
 """
 
 import contextlib
+import importlib.util
 import math
 import warnings
 from abc import ABC, abstractmethod
@@ -22,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_costs
+from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, check_cost_measure, read_costs
 from sb3_grcpo.common.risk import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network, plot_risk_map
 
 __all__ = [
@@ -71,6 +72,16 @@ class ReferenceRollouts:
     timeouts: np.ndarray
     terminal_observations: list[Observation | None] = field(repr=False)
     deterministic: bool = False
+
+    @property
+    def episode_cost_rates(self) -> np.ndarray:
+        """Each episode's mean cost per step, ``J_i / length_i``, shape (N,)."""
+        return self.episode_costs / np.maximum(self.episode_lengths, 1)
+
+    def measure_values(self, cost_measure: str) -> np.ndarray:
+        """The reference values of ``cost_measure``: the episode costs ("episode") or their cost rates ("rate")."""
+        check_cost_measure(cost_measure)
+        return self.episode_costs if cost_measure == "episode" else self.episode_cost_rates
 
     @property
     def n_episodes(self) -> int:
@@ -125,9 +136,11 @@ class Phase1Result:
     :param fit: reference statistics and the fit of h_psi
     :param network: the fitted, frozen h_psi (holds mu_ref, sigma_ref, m in its buffers)
     :param leg_scale: m, the morphology descriptor used
-    :param cost_limits: the episode-cost limit each named threshold stands for,
+    :param cost_limits: the limit each named threshold stands for, in the units of ``cost_measure``,
         e.g. ``{"delta_min": ..., "delta_target": ..., "delta_max": ...}``
     :param deltas: the thresholds behind ``cost_limits``
+    :param cost_measure: what h_psi was fitted on: the reference episode costs ("episode") or their
+        cost rates ("rate")
     """
 
     rollouts: ReferenceRollouts
@@ -136,6 +149,12 @@ class Phase1Result:
     leg_scale: float
     cost_limits: dict[str, float]
     deltas: dict[str, float]
+    cost_measure: str = "episode"
+
+    @property
+    def reference_values(self) -> np.ndarray:
+        """The reference distribution h_psi was fitted on (episode costs or cost rates)."""
+        return self.rollouts.measure_values(self.cost_measure)
 
 
 @contextlib.contextmanager
@@ -294,9 +313,11 @@ def run_reference_phase(
     fit_kwargs: dict[str, Any] | None = None,
     deterministic: bool = False,
     max_steps: int | None = None,
+    cost_measure: str = "episode",
 ) -> Phase1Result:
     """
-    Phase 1 without a callback: collect the reference episodes, fit a new h_psi on their costs.
+    Phase 1 without a callback: collect the reference episodes, fit a new h_psi on their costs
+    (``cost_measure="episode"``, the paper's) or on their cost rates (``"rate"``, cost / length).
 
     :param policy: pi_ref (anything with SB3's ``predict``)
     :param env: the target VecEnv (a VecNormalize in it is frozen meanwhile)
@@ -307,18 +328,20 @@ def run_reference_phase(
     :param fit_kwargs: keyword arguments of :func:`fit_risk_network` (lr, max_error, max_iterations, ...)
     :param deterministic: deterministic reference actions (default: sampled, as in training)
     :param max_steps: bound on the vectorised steps of the collection
+    :param cost_measure: "episode" or "rate": the reference distribution h_psi is fitted on
     :return: rollouts, fit, network and cost limits
     """
     if int(n_reference_episodes) != n_reference_episodes or n_reference_episodes < 2:
         raise ValueError(
             f"n_reference_episodes must be an integer >= 2 (a std needs two episodes), got {n_reference_episodes}."
         )
+    check_cost_measure(cost_measure)
     deltas = dict(DEFAULT_DELTAS if deltas is None else deltas)
     rollouts = collect_reference_episodes(
         policy, env, int(n_reference_episodes), deterministic=deterministic, max_steps=max_steps
     )
     network = GeneralizedRiskNetwork(**(risk_network_kwargs or {}))
-    fit = fit_risk_network(network, rollouts.episode_costs, leg_scale, **(fit_kwargs or {}))
+    fit = fit_risk_network(network, rollouts.measure_values(cost_measure), leg_scale, **(fit_kwargs or {}))
     cost_limits = {}
     for name, delta in deltas.items():
         with warnings.catch_warnings(record=True) as caught:
@@ -327,7 +350,13 @@ def run_reference_phase(
         for warning in caught:
             warnings.warn(f"{name}={delta}: {warning.message}", RuntimeWarning, stacklevel=2)
     return Phase1Result(
-        rollouts=rollouts, fit=fit, network=network, leg_scale=float(leg_scale), cost_limits=cost_limits, deltas=deltas
+        rollouts=rollouts,
+        fit=fit,
+        network=network,
+        leg_scale=float(leg_scale),
+        cost_limits=cost_limits,
+        deltas=deltas,
+        cost_measure=cost_measure,
     )
 
 
@@ -409,6 +438,8 @@ class ReferenceCostCallback(BaseCallback):
     :param plot_path: where to draw h_psi against the reference ECDF (PNG), or None
     :param deltas: the named risk thresholds whose cost limits to report and draw (GRPCPO passes its
         ``delta_min``, ``delta_target``, ``delta_max``); None: 0.1, 0.5 and 0.9 under those names
+    :param cost_measure: what h_psi is fitted on: the reference episode costs ("episode", the paper's)
+        or their cost rates ("rate"); the cost limits are then in those units
     :param verbose: 1: print a summary
     """
 
@@ -423,6 +454,7 @@ class ReferenceCostCallback(BaseCallback):
         max_steps: int | None = None,
         plot_path: str | Path | None = None,
         deltas: dict[str, float] | None = None,
+        cost_measure: str = "episode",
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
@@ -439,8 +471,15 @@ class ReferenceCostCallback(BaseCallback):
         self.fit_kwargs = fit_kwargs
         self.deterministic = deterministic
         self.max_steps = max_steps
+        if plot_path is not None and importlib.util.find_spec("matplotlib") is None:
+            raise ImportError(
+                f"ReferenceCostCallback(plot_path={str(plot_path)!r}) draws the risk map with matplotlib, which is not "
+                'installed (the core install leaves it out): pip install matplotlib (or "sb3-grcpo[experiments]"), '
+                "or pass plot_path=None."
+            )
         self.plot_path = plot_path
         self.deltas = {name: float(delta) for name, delta in (DEFAULT_DELTAS if deltas is None else deltas).items()}
+        self.cost_measure = check_cost_measure(cost_measure)
         self.result: Phase1Result | None = None
 
     def _resolve_leg_scale(self, env: VecEnv) -> float:
@@ -479,10 +518,17 @@ class ReferenceCostCallback(BaseCallback):
             fit_kwargs=self.fit_kwargs,
             deterministic=self.deterministic,
             max_steps=self.max_steps,
+            cost_measure=self.cost_measure,
         )
         self._report(result)
         if self.plot_path is not None:
-            plot_risk_map(result.network, result.rollouts.episode_costs, self.plot_path, deltas=list(self.deltas.values()))
+            plot_risk_map(
+                result.network,
+                result.reference_values,
+                self.plot_path,
+                deltas=list(self.deltas.values()),
+                cost_measure=self.cost_measure,
+            )
         self.result = result
         if learner is not None:
             learner.install_reference(result)
@@ -491,7 +537,7 @@ class ReferenceCostCallback(BaseCallback):
 
     def _report(self, result: Phase1Result) -> None:
         fit, rollouts = result.fit, result.rollouts
-        smallest = float(np.min(rollouts.episode_costs))
+        smallest = float(np.min(result.reference_values))
         limit_min = result.cost_limits.get("delta_min")
         if limit_min is not None and limit_min < smallest:
             warnings.warn(

@@ -33,6 +33,7 @@ __all__ = [
     "CostEpisode",
     "CostMeasurement",
     "EpisodeCostTracker",
+    "check_cost_measure",
     "describe_sub_env",
     "env_horizon",
     "measure_cost",
@@ -303,14 +304,27 @@ class CostMeasurement:
     n_episodes: int
 
 
+def check_cost_measure(cost_measure: str) -> str:
+    """:return: ``cost_measure`` if it is one of :data:`COST_MEASURES`; else a ValueError naming them."""
+    if cost_measure not in COST_MEASURES:
+        raise ValueError(f"Unknown cost_measure {cost_measure!r}: use 'episode' (the paper's J_c) or 'rate' (cost per step).")
+    return cost_measure
+
+
 def env_horizon(env: VecEnv) -> int | None:
-    """H, the episode horizon of the first sub-env: its registered ``max_episode_steps`` (a ``TimeLimit``), or None."""
-    try:
-        spec = env.get_attr("spec", [0])[0]
-    except Exception:  # noqa: BLE001 - an env without a spec has no known horizon
-        return None
-    steps = getattr(spec, "max_episode_steps", None)
-    return int(steps) if steps else None
+    """
+    H, the episode horizon of the first sub-env: its registered ``max_episode_steps``, else the
+    ``max_episode_steps`` of a ``gymnasium.wrappers.TimeLimit`` in its wrappers; None when it has neither.
+    """
+    for attribute in ("spec", "_max_episode_steps"):
+        try:
+            value = env.get_attr(attribute, [0])[0]
+        except Exception:  # noqa: BLE001 - an env without it has no known horizon
+            continue
+        steps = getattr(value, "max_episode_steps", None) if attribute == "spec" else value
+        if steps:
+            return int(steps)
+    return None
 
 
 def measure_cost(
@@ -336,8 +350,7 @@ def measure_cost(
     :param horizon: the episode length to assume when no episode finished (the env's time limit if known)
     :return: the measurement
     """
-    if measure not in COST_MEASURES:
-        raise ValueError(f"Unknown cost_measure {measure!r}: use 'episode' (the paper's) or 'rate'.")
+    check_cost_measure(measure)
     if rollout_steps < 1:
         raise ValueError(f"A cost measurement needs a rollout of >= 1 step, got {rollout_steps}.")
     rate = float(rollout_cost) / rollout_steps

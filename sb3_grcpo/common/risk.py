@@ -525,19 +525,21 @@ def plot_risk_map(
     episode_costs: np.ndarray | Sequence[float],
     path: str | Path,
     deltas: Sequence[float] | None = (0.1, 0.5, 0.9),
+    cost_measure: str = "episode",
 ) -> Path:
     """
     Draw the fitted h_psi against the empirical CDF of the Phase-1 costs, to a PNG.
 
-    x: raw episode cost. Drawn: the step ECDF ``|{j : J_j <= x}| / N``, the rank labels of eq. 12
-    (``|{j : J_j < J_i}| / (N - 1)``, the fit's targets) and the smooth h_psi; dashed verticals at the
-    cost limits ``cost_quantile(delta)`` for each delta in ``deltas``. Uses matplotlib's Agg canvas
-    directly, so no global backend is switched.
+    x: the raw reference value h_psi was fitted on (``cost_measure``: episode cost or cost rate).
+    Drawn: the step ECDF ``|{j : J_j <= x}| / N``, the rank labels of eq. 12 (``|{j : J_j < J_i}| / (N - 1)``,
+    the fit's targets) and the smooth h_psi; dashed verticals at the cost limits ``cost_quantile(delta)``
+    for each delta in ``deltas``. Uses matplotlib's Agg canvas directly, so no global backend is switched.
 
     :param network: a fitted h_psi
     :param episode_costs: the reference costs J_i it was fitted on
     :param path: where to write the PNG (parent folders are created)
     :param deltas: percentiles whose cost limits are marked (None: none)
+    :param cost_measure: "episode" or "rate": names the x axis
     :return: the path written
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -566,7 +568,7 @@ def plot_risk_map(
             continue
         axes.axvline(limit, color="tab:red", ls="--", lw=1)
         axes.annotate(f"delta={delta:g}\nd={limit:.3g}", (limit, delta), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    axes.set_xlabel("episode cost J_c")
+    axes.set_xlabel("episode cost J_c" if cost_measure == "episode" else "episode cost rate J_c / length (cost per step)")
     axes.set_ylabel("risk percentile")
     axes.set_ylim(-0.03, 1.03)
     statistics = f"mu_ref={float(network.mu_ref):.3g}, sigma_ref={float(network.sigma_ref):.3g}"

@@ -2,6 +2,6 @@
 
 import sys
 
-from sb3_grcpo.experiments.cli import main
+from sb3_grcpo.experiments import main
 
 sys.exit(main())

@@ -26,6 +26,7 @@ EVAL_COLUMNS = (
     "std_reward",
     "mean_cost",
     "std_cost",
+    "mean_cost_rate",
     "mean_length",
     "violation_rate",
     "step_violation_rate",

@@ -22,8 +22,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import socket
 import time
 import warnings
+import zipfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -38,26 +40,30 @@ from sb3_grcpo.common.costs import summarize_episodes
 from sb3_grcpo.experiments.callbacks import EVAL_COLUMNS, TRAIN_COLUMNS, TrainingEpisodeRecorder, periodic_evaluation
 from sb3_grcpo.experiments.config import (
     ABLATION_ARMS,
-    ABLATION_DEPENDENT_ARMS,
     ARM_GRPCPO_KWARGS,
+    ARM_PCPO_KWARGS,
     COMPARE_METHODS,
+    COST_MEASURE_ARMS,
+    DEPENDENT_ARMS,
     SOURCE_VARIANT,
     MethodSettings,
     algo_parameters,
     check_budget,
     env_id,
     method_settings,
+    settings_algo,
     split_env_id,
 )
 
 RESULT_FILE = "result.json"
+MODEL_FILE = "model.zip"
 LOCK_FILE = ".lock"
 #: Seconds between checks while another process holds a cell.
 LOCK_POLL_SECONDS = 5.0
 #: Training episodes summarised as "the training rollouts' end" in the tables.
 LAST_TRAIN_EPISODES = 20
 #: Every method a train/ cell can hold.
-TRAIN_METHODS: tuple[str, ...] = tuple(dict.fromkeys([*COMPARE_METHODS, *ABLATION_ARMS]))
+TRAIN_METHODS: tuple[str, ...] = tuple(dict.fromkeys([*COMPARE_METHODS, *ABLATION_ARMS, *COST_MEASURE_ARMS]))
 
 
 @dataclass
@@ -160,9 +166,32 @@ def cell_dir(experiment: Experiment, cell: Cell | str) -> Path:
     return experiment.root / Cell.of(cell).id
 
 
+def damage(experiment: Experiment, cell: Cell | str) -> str | None:
+    """What makes a cell's result unusable although ``result.json`` exists: a ``result.json`` that is not
+    complete JSON, or a ``model.zip`` whose zip directory is cut off (a copy that stopped, a full disk).
+
+    :return: the problem, or None when the files are complete (or ``result.json`` is absent)
+    """
+    folder = cell_dir(experiment, cell)
+    try:
+        json.loads((folder / RESULT_FILE).read_text())
+    except FileNotFoundError:
+        return None
+    except (ValueError, UnicodeDecodeError) as error:
+        return f"{RESULT_FILE} is not complete JSON ({error})"
+    model = folder / MODEL_FILE
+    if model.is_file():
+        try:
+            with zipfile.ZipFile(model):
+                pass
+        except zipfile.BadZipFile as error:
+            return f"{MODEL_FILE} is not a complete zip archive ({error})"
+    return None
+
+
 def is_finished(experiment: Experiment, cell: Cell | str) -> bool:
-    """A cell is finished when its result file exists."""
-    return (cell_dir(experiment, cell) / RESULT_FILE).is_file()
+    """A cell is finished when its result file exists and neither it nor the model is damaged (:func:`damage`)."""
+    return (cell_dir(experiment, cell) / RESULT_FILE).is_file() and damage(experiment, cell) is None
 
 
 def read_result(experiment: Experiment, cell: Cell | str) -> dict[str, Any]:
@@ -254,22 +283,18 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
     """
     from sb3_grcpo import PCPO
 
-    overrides = experiment.overrides
+    if method not in TRAIN_METHODS and method != "source":
+        raise ValueError(f"Unknown method {method!r}: use one of {list(TRAIN_METHODS)}.")
+    settings = method_settings(settings_algo(method), env, experiment.overrides)
     info: dict[str, Any] = {}
-    if method in ("ppo", "source"):
+    if settings.algo == "ppo":
         from stable_baselines3 import PPO
 
-        settings = method_settings("ppo", env, overrides)
         kwargs = settings.kwargs
         model = PPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **kwargs)
-    elif method == "pcpo":
-        settings = method_settings("pcpo", env, overrides)
-        kwargs = settings.kwargs
-        model = PCPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **kwargs)
-    elif method.startswith("grpcpo"):
+    elif method in ARM_GRPCPO_KWARGS:
         from sb3_grcpo.grpcpo import GRPCPO
 
-        settings = method_settings("grpcpo", env, overrides)
         source = source_dir(experiment, robot_of(env))
         kwargs = {**settings.kwargs, **ARM_GRPCPO_KWARGS[method]}
         venv = make_train_env(env, settings, seed, normalize=False)  # the source's VecNormalize comes along
@@ -282,25 +307,24 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         else:
             model = GRPCPO(settings.policy, venv, source=str(source), seed=seed, verbose=0, **kwargs)
         info["source"] = str(source)
-    elif method == "pcpo_source_quantile":
+    elif method in DEPENDENT_ARMS:
         # The same settings as GRPCPO's (grpcpo.yml, PCPO's part), from the same source, with the absolute
-        # cost limit that delta_target stands for in the matching GRPCPO cell.
-        settings = method_settings("grpcpo", env, overrides)
+        # limit that delta_target stands for in the matching GRPCPO cell (in its cost measure's units).
         source = source_dir(experiment, robot_of(env))
-        reference_cell = train_cell(env, ABLATION_DEPENDENT_ARMS[method], seed)
-        if not is_finished(experiment, reference_cell):
-            raise FileNotFoundError(
-                f"{method} needs the finished GRPCPO cell {experiment.root / reference_cell} (its reference cost quantile): "
-                "run `sb3-grcpo ablate` with its default arms (it trains GRPCPO first)."
-            )
-        cost_limit = float(read_result(experiment, reference_cell)["grpcpo"]["reference_quantile_at_delta_target"])
-        kwargs = _filtered(settings.kwargs, "pcpo")
-        kwargs["cost_limit"] = cost_limit
+        kwargs = {**_filtered(settings.kwargs, "pcpo"), **ARM_PCPO_KWARGS[method]}
+        limit_key, limit = source_quantile_limit(experiment, env, method, seed, kwargs.get("cost_measure", "episode"))
+        kwargs[limit_key] = limit
         venv = make_train_env(env, settings, seed, normalize=False)
         model = PCPO(settings.policy, venv, source=str(source), seed=seed, verbose=0, **kwargs)
-        info.update(source=str(source), cost_limit=cost_limit, cost_limit_from=reference_cell.id)
+        info.update(source=str(source), cost_limit_from=train_cell(env, DEPENDENT_ARMS[method], seed).id)
+        info[limit_key] = limit
     else:
-        raise ValueError(f"Unknown method {method!r}: use one of {list(TRAIN_METHODS)}.")
+        kwargs = {**settings.kwargs, **ARM_PCPO_KWARGS[method]}
+        model = PCPO(settings.policy, make_train_env(env, settings, seed, True), seed=seed, verbose=0, **kwargs)
+        if model.cost_measure == "rate":
+            info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it
+    if settings.algo != "ppo":
+        info["cost_measure"] = model.cost_measure
     info["algo"] = settings.algo
     # what the constructor got: the yml entry with the overrides, plus the arm's own switches
     info["hyperparams"] = {
@@ -309,15 +333,42 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
     return model, info
 
 
+def source_quantile_limit(experiment: Experiment, env: str, method: str, seed: int, cost_measure: str) -> tuple[str, float]:
+    """The limit of a PCPO-from-the-source arm: the reference quantile at delta_target of its GRPCPO cell
+    (:data:`DEPENDENT_ARMS`, same env and seed), as that cell's Phase 1 measured it.
+
+    :param cost_measure: the arm's measure; the GRPCPO cell must have used the same one
+    :return: the PCPO argument it sets (``cost_limit`` for "episode", ``cost_rate_limit`` for "rate") and its value
+    :raises FileNotFoundError: when the GRPCPO cell has not finished
+    :raises ValueError: when the GRPCPO cell used another cost measure (e.g. through an ``--override``)
+    """
+    reference_cell = train_cell(env, DEPENDENT_ARMS[method], seed)
+    if not is_finished(experiment, reference_cell):
+        raise FileNotFoundError(
+            f"{method} needs the finished GRPCPO cell {experiment.root / reference_cell} (its reference quantile): "
+            "run the stage with its default arms (it trains that GRPCPO cell first)."
+        )
+    result = read_result(experiment, reference_cell)
+    reference_measure = result.get("cost_measure", "episode")  # cells made before the measure was recorded: episode
+    if reference_measure != cost_measure:
+        raise ValueError(
+            f"{method} takes a {cost_measure!r} limit, but its GRPCPO cell {reference_cell} used cost_measure="
+            f"{reference_measure!r}: drop the --override of cost_measure, or use a new --results-dir."
+        )
+    limit = float(result["grpcpo"]["reference_quantile_at_delta_target"])
+    return ("cost_rate_limit" if cost_measure == "rate" else "cost_limit"), limit
+
+
 def check_cell_budget(experiment: Experiment, env: str, method: str) -> None:
     """:raises ValueError: when the budget cannot hold one rollout and one full episode of this method."""
-    algo = "ppo" if method in ("ppo", "source") else "pcpo" if method == "pcpo" else "grpcpo"
-    check_budget(experiment.budget, method_settings(algo, env, experiment.overrides), what=f"the {method} cells")
+    settings = method_settings(settings_algo(method), env, experiment.overrides)
+    check_budget(experiment.budget, settings, what=f"the {method} cells")
 
 
 # ------------------------------------------------------------------------------------------ summaries
 def summarize_training(rows: list[tuple[int, float, float, int]], last: int = LAST_TRAIN_EPISODES) -> dict[str, float]:
-    """The last ``last`` training episodes (stochastic policy): mean reward, cost, length, violation shares."""
+    """The last ``last`` training episodes (stochastic policy): mean reward, cost, length, violation shares and
+    mean cost rate (:func:`~sb3_grcpo.common.costs.summarize_episodes`)."""
     if not rows:
         return {
             "n_episodes": 0,
@@ -326,10 +377,11 @@ def summarize_training(rows: list[tuple[int, float, float, int]], last: int = LA
             "mean_length": math.nan,
             "violation_rate": math.nan,
             "step_violation_rate": math.nan,
+            "mean_cost_rate": math.nan,
         }
     tail = np.asarray(rows[-last:], dtype=float)
     stats = summarize_episodes(tail[:, 2], tail[:, 3], tail[:, 1])
-    keys = ("mean_reward", "mean_cost", "mean_length", "violation_rate", "step_violation_rate")
+    keys = ("mean_reward", "mean_cost", "mean_length", "violation_rate", "step_violation_rate", "mean_cost_rate")
     return {"n_episodes": int(len(rows)), **{key: stats[key] for key in keys}}
 
 
@@ -338,6 +390,8 @@ def _grpcpo_info(model: Any) -> dict[str, Any]:
     risk_map = getattr(constraint, "risk_map", None)
     delta_target = float(model.delta_target)
     info: dict[str, Any] = {
+        # the measure h_psi was fitted on: reference_costs and the cost limits below are in its units
+        "cost_measure": str(model.cost_measure),
         "mu_ref": float(model.mu_ref),
         "sigma_ref": float(model.sigma_ref),
         "reference_costs": [float(c) for c in (model.reference_costs if model.reference_costs is not None else [])],
@@ -477,6 +531,11 @@ def run_cell(experiment: Experiment, cell: Cell | str) -> None:
     with claim_cell(cell_dir(experiment, cell), lambda: is_finished(experiment, cell)) as mine:
         if not mine:
             return
+        problem = damage(experiment, cell)
+        if problem is not None:
+            print(f"[{cell.id}] {problem}: running the cell again", flush=True)
+            (cell_dir(experiment, cell) / RESULT_FILE).unlink()
+        print(f"[{cell.id}] running in {socket.gethostname()}:{os.getpid()}", flush=True)
         if cell.kind == "zero-shot":
             run_zero_shot_cell(experiment, cell)
         else:

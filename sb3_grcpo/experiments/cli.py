@@ -6,6 +6,7 @@ Subcommands::
     sb3-grcpo zero-shot  # each source unchanged on every variant (Table I)
     sb3-grcpo compare    # PPO / PCPO from scratch, GRPCPO from the source (Fig. 2, 3)
     sb3-grcpo ablate     # the three ablations + PCPO at the reference quantile + the chain form (Fig. 4)
+    sb3-grcpo measure    # the cost measures: GRPCPO / PCPO from the source with each, PCPO from scratch with the rate
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
 
@@ -37,8 +38,10 @@ from sb3_grcpo.experiments.cells import (
 )
 from sb3_grcpo.experiments.config import (
     ABLATION_ARMS,
-    ABLATION_DEPENDENT_ARMS,
     COMPARE_METHODS,
+    COST_MEASURE_ARMS,
+    DEPENDENT_ARMS,
+    FROM_SCRATCH_METHODS,
     SOURCE_VARIANT,
     VARIANTS,
     check_methods,
@@ -125,6 +128,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("ablate", help="ablations on one variant (default HopperLongLeg-v4)")
     _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=("LongLeg",))
     p.add_argument("--arms", nargs="+", default=list(ABLATION_ARMS), help=f"default {' '.join(ABLATION_ARMS)}")
+
+    p = sub.add_parser(
+        "measure",
+        help="the cost measures (episode cost vs cost per step) per variant and seed",
+        description=(
+            "The cost-measure study: "
+            + "; ".join(f"{arm}: {text}" for arm, text in COST_MEASURE_ARMS.items())
+            + ". The episode-measure arms share their cells with compare and ablate; the PCPO-from-the-source arms "
+            "run after their GRPCPO cell (its reference quantile is their limit)."
+        ),
+    )
+    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)")
+    p.add_argument("--arms", nargs="+", default=list(COST_MEASURE_ARMS), help=f"default {' '.join(COST_MEASURE_ARMS)}")
 
     p = sub.add_parser("report", help="tables, PNG learning curves and a markdown report from the finished cells")
     _common(p, None, "unused (the report reads what finished)")
@@ -242,7 +258,7 @@ def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list
     for env in envs:
         for method in methods:
             check_cell_budget(experiment, env, method)
-    if any(m != "ppo" and m != "pcpo" for m in methods):
+    if any(m not in FROM_SCRATCH_METHODS for m in methods):
         for robot in robots:
             source_dir(experiment, robot)
     check_manifest(experiment, "train")
@@ -257,20 +273,29 @@ def cmd_compare(args: argparse.Namespace, experiment: Experiment | None = None) 
     return cells
 
 
-def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
-    arms = check_methods(args.arms, tuple(ABLATION_ARMS), what="ablation arm")
-    experiment = experiment or _experiment(args, args.budget)
-    # A dependent arm (PCPO at the reference quantile) needs its GRPCPO cell: that arm runs in a second stage.
-    needed = [ABLATION_DEPENDENT_ARMS[a] for a in arms if a in ABLATION_DEPENDENT_ARMS]
-    first = list(dict.fromkeys([a for a in arms if a not in ABLATION_DEPENDENT_ARMS] + needed))
-    second = [a for a in arms if a in ABLATION_DEPENDENT_ARMS]
+def _run_arms(stage: str, args: argparse.Namespace, experiment: Experiment, arms: list[str]) -> list[Cell]:
+    """Run ``arms`` per seed; an arm of :data:`DEPENDENT_ARMS` (PCPO at the reference quantile) runs in a second
+    stage after the GRPCPO cell it takes its limit from (added to the first stage when not asked for)."""
+    needed = [DEPENDENT_ARMS[a] for a in arms if a in DEPENDENT_ARMS]
+    first = list(dict.fromkeys([a for a in arms if a not in DEPENDENT_ARMS] + needed))
+    second = [a for a in arms if a in DEPENDENT_ARMS]
     cells = _train_cells(args, experiment, first + second)
     for seed, seed_cells in _by_seed(cells).items():
-        _run_stage(f"ablate-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
+        _run_stage(f"{stage}-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
         dependent = [c for c in seed_cells if c.method in second]
         if dependent:
-            _run_stage(f"ablate-dependent-seed{seed}", experiment, dependent, args)
+            _run_stage(f"{stage}-dependent-seed{seed}", experiment, dependent, args)
     return cells
+
+
+def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
+    arms = check_methods(args.arms, tuple(ABLATION_ARMS), what="ablation arm")
+    return _run_arms("ablate", args, experiment or _experiment(args, args.budget), arms)
+
+
+def cmd_measure(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
+    arms = check_methods(args.arms, tuple(COST_MEASURE_ARMS), what="cost-measure arm")
+    return _run_arms("measure", args, experiment or _experiment(args, args.budget), arms)
 
 
 def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -> Path:
@@ -304,6 +329,7 @@ COMMANDS = {
     "zero-shot": cmd_zero_shot,
     "compare": cmd_compare,
     "ablate": cmd_ablate,
+    "measure": cmd_measure,
     "report": cmd_report,
     "pipeline": cmd_pipeline,
 }

@@ -31,8 +31,22 @@ ABLATION_ARMS: dict[str, str] = {
     "grpcpo_chain": "GRPCPO with risk_linearization='chain' (literal eq. 14 linearisation)",
     "pcpo_source_quantile": "PCPO from the source, cost_limit = the reference cost quantile at delta_target",
 }
-#: Arms that need another cell of the same env and seed first (the reference quantile of the full GRPCPO run).
-ABLATION_DEPENDENT_ARMS: dict[str, str] = {"pcpo_source_quantile": "grpcpo"}
+#: The cost-measure study (issue 11): GRPCPO and PCPO from the source at the reference quantile with each
+#: cost measure ("episode": the mean episode cost, the paper's; "rate": the mean cost per step), and PCPO from
+#: scratch with the rate measure (``pcpo`` is it with the episode measure). The episode-measure arms are the
+#: ablation's cells (the same train/ folders).
+COST_MEASURE_ARMS: dict[str, str] = {
+    "grpcpo": "GRPCPO from the source, episode measure (the reference distribution of episode costs)",
+    "grpcpo_rate": "GRPCPO from the source, rate measure (cost_measure='rate': h_psi fitted on the reference cost rates)",
+    "pcpo_source_quantile": ABLATION_ARMS["pcpo_source_quantile"],
+    "pcpo_source_quantile_rate": (
+        "PCPO from the source, rate measure, cost_rate_limit = the reference cost-rate quantile at delta_target"
+    ),
+    "pcpo_rate": "PCPO from scratch, rate measure (cost_rate_limit = pcpo.yml's cost_limit / the env's horizon)",
+}
+#: Arms that need another cell of the same env and seed first: the GRPCPO cell whose Phase 1 gives the
+#: reference quantile at delta_target (in the units of that cell's cost measure).
+DEPENDENT_ARMS: dict[str, str] = {"pcpo_source_quantile": "grpcpo", "pcpo_source_quantile_rate": "grpcpo_rate"}
 #: Constructor switches of each GRPCPO arm.
 ARM_GRPCPO_KWARGS: dict[str, dict[str, Any]] = {
     "grpcpo": {},
@@ -40,7 +54,26 @@ ARM_GRPCPO_KWARGS: dict[str, dict[str, Any]] = {
     "grpcpo_fixed_threshold": {"adaptive_threshold": False},
     "grpcpo_random_init": {},  # source=None, reference_source=the source (set where the model is built)
     "grpcpo_chain": {"risk_linearization": "chain"},
+    "grpcpo_rate": {"cost_measure": "rate"},
 }
+#: Constructor switches of each PCPO arm (the source quantile arms' limit is set where the model is built).
+ARM_PCPO_KWARGS: dict[str, dict[str, Any]] = {
+    "pcpo": {},
+    "pcpo_rate": {"cost_measure": "rate"},
+    "pcpo_source_quantile": {},
+    "pcpo_source_quantile_rate": {"cost_measure": "rate"},
+}
+
+#: Methods trained from scratch (every other training method starts from, or is measured against, the source).
+FROM_SCRATCH_METHODS: tuple[str, ...] = ("ppo", "pcpo", "pcpo_rate")
+
+
+def settings_algo(method: str) -> str:
+    """The hyperparameter file (``{algo}.yml``) a method's settings come from: ``ppo`` for PPO and the source,
+    ``pcpo`` for PCPO from scratch, ``grpcpo`` for the GRPCPO arms and PCPO from the source (GRPCPO's settings)."""
+    if method in ("ppo", "source"):
+        return "ppo"
+    return "pcpo" if method in FROM_SCRATCH_METHODS else "grpcpo"
 
 
 def _check_choices(values: list[str], allowed: tuple[str, ...] | list[str], what: str, give: str, hint: str = "") -> list[str]:

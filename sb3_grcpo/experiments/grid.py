@@ -7,22 +7,34 @@ distinct cells. Optuna does the scheduling; this module only maps a trial to a c
 
 - a cell is finished when its result file exists (written atomically last), and its trial is then
   skipped in O(1), so a rerun is cheap;
-- a killed worker leaves its trial RUNNING: ``GridSampler`` hands such cells out again once every
-  other cell has started (Optuna's own rule for running grid points); the cell's file lock, which the
-  OS released with the dead process, lets the new trial run it (see
-  :func:`~sb3_grcpo.experiments.cells.claim_cell`);
-- a cell whose earlier trial ended without a result on disk (an exception, or a deleted result file)
-  is enqueued again.
+- every running trial has a heartbeat: Optuna's own on an RDB storage (``RDBStorage(heartbeat_interval=...,
+  grace_period=...)``, failed by Optuna before each new trial), and on a journal file (which has no heartbeat
+  in Optuna) a ``heartbeat`` user attribute that a thread of the worker renews. A trial whose heartbeat is
+  older than :func:`grace_seconds` belongs to a dead worker (killed, its machine gone) and is failed
+  (:func:`fail_stale_trials`), so no stale RUNNING trial stays behind;
+- before the grace period is over, ``GridSampler`` hands a dead worker's cell out again once every other cell
+  has started (Optuna's own rule for running grid points); the cell's file lock, which the OS released with
+  the dead process, lets the new trial run it (see :func:`~sb3_grcpo.experiments.cells.claim_cell`), and a
+  cell another live worker holds is waited for, never run twice at once;
+- a cell whose trial ended without a result on disk (an exception, a failed stale trial, a deleted or
+  truncated result file) is enqueued again, until every cell of the grid is finished.
 
-The default storage is a ``JournalFileStorage`` file in the results folder.
+The default storage is a ``JournalFileStorage`` file in the results folder. The heartbeat interval is
+:data:`HEARTBEAT_SECONDS` (``SB3_GRCPO_HEARTBEAT_SECONDS`` sets it for every worker started with that
+environment; all workers of a study should agree on it).
 """
 
 from __future__ import annotations
 
 import hashlib
 import multiprocessing
+import os
+import socket
+import threading
+import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import optuna
@@ -30,6 +42,28 @@ from optuna.storages import BaseStorage
 from optuna.trial import FrozenTrial, TrialState
 
 CELL_PARAM = "cell"
+#: Seconds between two heartbeats of a running trial (default of ``SB3_GRCPO_HEARTBEAT_SECONDS``).
+HEARTBEAT_SECONDS = 60
+#: A running trial without a heartbeat for this many intervals is a dead worker's.
+GRACE_INTERVALS = 3
+#: The user attribute that carries a journal trial's last heartbeat (seconds since the epoch).
+HEARTBEAT_ATTR = "heartbeat"
+
+
+def heartbeat_seconds() -> int:
+    """The heartbeat interval: ``SB3_GRCPO_HEARTBEAT_SECONDS`` or :data:`HEARTBEAT_SECONDS`.
+
+    :raises ValueError: when the variable is not a positive integer
+    """
+    text = os.environ.get("SB3_GRCPO_HEARTBEAT_SECONDS", str(HEARTBEAT_SECONDS))
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"SB3_GRCPO_HEARTBEAT_SECONDS must be a positive integer of seconds, got {text!r}.")
+    return int(text)
+
+
+def grace_seconds() -> int:
+    """How long a running trial may go without a heartbeat before it counts as a dead worker's."""
+    return GRACE_INTERVALS * heartbeat_seconds()
 
 
 def storage_spec(storage: str | None, results_dir: Path) -> str:
@@ -37,14 +71,22 @@ def storage_spec(storage: str | None, results_dir: Path) -> str:
     return str(results_dir / "optuna.journal") if storage is None else storage
 
 
-def make_storage(storage: str) -> BaseStorage | str:
-    """An RDB URL (``sqlite:///...``, ``postgresql://...``; anything with ``://``) is passed to Optuna
-    as is; any other string is the path of a JournalFileStorage file (created when missing)."""
+def make_storage(storage: str) -> BaseStorage:
+    """An RDB URL (``sqlite:///...``, ``postgresql+psycopg://...``; anything with ``://``) becomes an
+    ``RDBStorage`` with Optuna's heartbeat; any other string is the path of a JournalFileStorage file
+    (created when missing)."""
     if "://" in storage:
-        return storage
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return optuna.storages.RDBStorage(storage, heartbeat_interval=heartbeat_seconds(), grace_period=grace_seconds())
     path = Path(storage)
     path.parent.mkdir(parents=True, exist_ok=True)
     return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(path)))
+
+
+def has_optuna_heartbeat(storage: BaseStorage) -> bool:
+    """Whether Optuna records the heartbeat of the trials in ``storage`` itself (an RDB storage)."""
+    return isinstance(storage, optuna.storages.RDBStorage)
 
 
 def study_name(stage: str, cell_ids: list[str]) -> str:
@@ -56,6 +98,53 @@ def study_name(stage: str, cell_ids: list[str]) -> str:
 def _trial_cell(trial: FrozenTrial) -> str | None:
     """The cell a trial ran or will run: its sampled parameter, or the fixed one of an enqueued trial."""
     return trial.params.get(CELL_PARAM, trial.system_attrs.get("fixed_params", {}).get(CELL_PARAM))
+
+
+def fail_stale_trials(study: optuna.Study, storage: BaseStorage, now: float | None = None) -> list[int]:
+    """Fail the running trials of dead workers: Optuna's ``fail_stale_trials`` on an RDB storage, and on a
+    journal file the trials whose :data:`HEARTBEAT_ATTR` (or, before the first, their start) is older than
+    :func:`grace_seconds`.
+
+    :param storage: the study's storage (as :func:`make_storage` made it)
+    :return: the numbers of the journal trials failed here (Optuna's own are not reported)
+    """
+    if has_optuna_heartbeat(storage):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
+        return []
+    now = time.time() if now is None else now
+    failed = []
+    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        start = trial.datetime_start.timestamp() if trial.datetime_start is not None else now
+        if now - float(trial.user_attrs.get(HEARTBEAT_ATTR, start)) > grace_seconds():
+            study.tell(trial.number, state=TrialState.FAIL, skip_if_finished=True)
+            failed.append(trial.number)
+    return failed
+
+
+@contextmanager
+def journal_heartbeat(storage: BaseStorage, trial: optuna.Trial) -> Iterator[None]:
+    """Renew ``trial``'s :data:`HEARTBEAT_ATTR` every :func:`heartbeat_seconds` while the block runs (a thread);
+    nothing on an RDB storage, where Optuna's own heartbeat thread does it."""
+    if has_optuna_heartbeat(storage):
+        yield
+        return
+    interval = heartbeat_seconds()
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(interval):
+            trial.set_user_attr(HEARTBEAT_ATTR, time.time())
+
+    trial.set_user_attr(HEARTBEAT_ATTR, time.time())
+    thread = threading.Thread(target=beat, name=f"heartbeat-{trial.number}", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 def _enqueue_retries(study: optuna.Study, cell_ids: list[str], is_finished: Callable[[str], bool]) -> None:
@@ -74,6 +163,22 @@ def _enqueue_retries(study: optuna.Study, cell_ids: list[str], is_finished: Call
             study.enqueue_trial({CELL_PARAM: cell}, skip_if_exists=False)
 
 
+def _unvisited_cells(study: optuna.Study, cell_ids: list[str]) -> list[str]:
+    """The cells with no ended trial: those the grid still hands out (never started, or running)."""
+    ended = {_trial_cell(t) for t in study.get_trials(deepcopy=False) if t.state.is_finished()}
+    return [cell for cell in cell_ids if cell not in ended]
+
+
+def open_study(stage: str, cell_ids: list[str], storage: str) -> tuple[optuna.Study, BaseStorage]:
+    """The stage's study (created when missing, with an RDB's tables) and its storage."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # The same seed in every worker: the grid ids index the sampler's shuffled grid.
+    sampler = optuna.samplers.GridSampler({CELL_PARAM: list(cell_ids)}, seed=0)
+    shared = make_storage(storage)
+    study = optuna.create_study(study_name=study_name(stage, cell_ids), storage=shared, sampler=sampler, load_if_exists=True)
+    return study, shared
+
+
 def run_worker(
     stage: str,
     cell_ids: list[str],
@@ -81,34 +186,41 @@ def run_worker(
     run_cell: Callable[[str], None],
     is_finished: Callable[[str], bool],
 ) -> None:
-    """One worker: take cells from the stage's study until the grid is done.
+    """One worker: take cells from the stage's study until every cell of the grid is finished.
 
     :param stage: the stage name (part of the study name)
     :param cell_ids: every cell of the stage (the grid)
     :param storage: the Optuna storage shared by the workers (see :func:`make_storage`)
     :param run_cell: trains / evaluates one cell and writes its result file
-    :param is_finished: whether a cell's result file exists
+    :param is_finished: whether a cell's result file exists (and is complete)
+
+    :raises RuntimeError: when ``run_cell`` returned but left its cell unfinished
     """
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    # The same seed in every worker: the grid ids index the sampler's shuffled grid.
-    sampler = optuna.samplers.GridSampler({CELL_PARAM: list(cell_ids)}, seed=0)
-    study = optuna.create_study(
-        study_name=study_name(stage, cell_ids), storage=make_storage(storage), sampler=sampler, load_if_exists=True
-    )
-    _enqueue_retries(study, cell_ids, is_finished)
+    study, shared = open_study(stage, cell_ids, storage)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
 
     def objective(trial: optuna.Trial) -> float:
         cell = trial.suggest_categorical(CELL_PARAM, list(cell_ids))
+        trial.set_user_attr("worker", worker)
         if not is_finished(cell):
-            run_cell(cell)
+            with journal_heartbeat(shared, trial):
+                run_cell(cell)
+            if not is_finished(cell):
+                raise RuntimeError(f"Cell {cell} ran but has no (complete) result file.")
         return 0.0
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*GridSampler.*re-evaluating.*")
-        if not all(is_finished(c) for c in cell_ids):
-            study.optimize(objective)
-        # Enqueued retries left waiting because the grid's own stop came first.
-        while study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+        fail_stale_trials(study, shared)
+        if any(not is_finished(c) for c in _unvisited_cells(study, cell_ids)):
+            study.optimize(objective)  # the grid: until every cell has an ended trial
+        while True:
+            # Cells whose trial ended without a result (a failed or stale trial): their retries, one at a time.
+            fail_stale_trials(study, shared)
+            missing = [c for c in cell_ids if not is_finished(c)]
+            if not missing:
+                return
+            _enqueue_retries(study, missing, is_finished)
             study.optimize(objective, n_trials=1)
 
 
@@ -144,6 +256,8 @@ def run_grid(
     if workers == 1:
         run_worker(stage, cell_ids, storage, run_cell, is_finished)
         return
+    # Workers that start together on an empty database would each create its tables: one creates them first.
+    open_study(stage, cell_ids, storage)
     context = multiprocessing.get_context("spawn")
     processes = [
         context.Process(

@@ -30,6 +30,12 @@ class GRPCPO(PCPO, ReferenceLearner):
     delta_t adapted by eq. 15; see :class:`~sb3_grcpo.common.constraints.GeneralizedRiskConstraint`
     for the two linearisations.
 
+    The measure (``cost_measure``, a PCPO argument): with ``"episode"`` (the paper's form) h_psi maps an
+    episode cost J_c to its percentile among the reference episodes' costs; with ``"rate"`` it maps a
+    cost rate (mean cost per step) to its percentile among the reference episodes' cost rates
+    (``J_i / length_i``), so a policy that survives longer than the reference's short episodes on the
+    new body is not put above every reference episode by its length alone. Eq. 14 and 15 keep their form.
+
     Ablations (paper section V.D): ``use_risk_network=False`` (the constraint on C~ directly, thresholds
     Phi^-1(delta) in normalised-cost units), ``adaptive_threshold=False`` (delta fixed at delta_target),
     and ``source=None`` with ``reference_source=path`` (random initialisation, reference statistics
@@ -58,6 +64,7 @@ class GRPCPO(PCPO, ReferenceLearner):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    uses_cost_limit: ClassVar[bool] = False
     risk_network: GeneralizedRiskNetwork
 
     def __init__(
@@ -159,7 +166,12 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.risk_network.requires_grad_(False)
         self.mu_ref = float(result.fit.mu_ref)
         self.sigma_ref = float(result.fit.sigma_ref)
-        self.reference_costs = np.asarray(result.rollouts.episode_costs, dtype=np.float64)
+        if result.cost_measure != self.cost_measure:
+            raise ValueError(
+                f"Phase 1 fitted h_psi on the {result.cost_measure!r} measure, this model constrains {self.cost_measure!r}: "
+                f"run the reference phase with cost_measure={self.cost_measure!r}."
+            )
+        self.reference_costs = np.asarray(result.reference_values, dtype=np.float64)
         self.reference_lengths = np.asarray(result.rollouts.episode_lengths, dtype=np.int64)
         self.phase1_done = True
         self.constraint = self._build_constraint()
@@ -180,7 +192,11 @@ class GRPCPO(PCPO, ReferenceLearner):
         if not self.phase1_done or self.reference_costs is None:
             raise RuntimeError("There is no risk map before Phase 1: call learn() first.")
         return plot_risk_map(
-            self.risk_network, self.reference_costs, path, deltas=(self.delta_min, self.delta_target, self.delta_max)
+            self.risk_network,
+            self.reference_costs,
+            path,
+            deltas=(self.delta_min, self.delta_target, self.delta_max),
+            cost_measure=self.cost_measure,
         )
 
     def _phase1_callback(self) -> ReferenceCostCallback:
@@ -190,6 +206,7 @@ class GRPCPO(PCPO, ReferenceLearner):
             leg_scale=self.leg_scale,
             fit_kwargs={"max_error": self.risk_fit_max_error},
             deltas={"delta_min": self.delta_min, "delta_target": self.delta_target, "delta_max": self.delta_max},
+            cost_measure=self.cost_measure,
             verbose=self.verbose,
         )
 

@@ -24,10 +24,10 @@ from torch.nn import functional as F
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint
 from sb3_grcpo.common.costs import (
-    COST_MEASURES,
     CostEpisode,
     CostMeasurement,
     EpisodeCostTracker,
+    check_cost_measure,
     env_horizon,
     measure_cost,
     read_costs,
@@ -163,6 +163,8 @@ class PCPO(OnPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    #: Whether the constraint is the absolute ``cost_limit`` / ``cost_rate_limit`` (GRPCPO's is relative).
+    uses_cost_limit: ClassVar[bool] = True
     policy: CostActorCriticPolicy
     rollout_buffer: CostRolloutBuffer
     constraint: CostConstraint
@@ -212,8 +214,7 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
         if cost_window is not None and cost_window < 1:
             raise ValueError(f"cost_window must be None (the current rollout) or >= 1 episode, got {cost_window!r}.")
-        if cost_measure not in COST_MEASURES:
-            raise ValueError(f"Unknown cost_measure {cost_measure!r}: use 'episode' (the paper's, default) or 'rate'.")
+        check_cost_measure(cost_measure)
         if cost_rate_limit is not None and (not math.isfinite(cost_rate_limit) or cost_rate_limit < 0):
             raise ValueError(f"cost_rate_limit must be a finite cost per step >= 0, or None; got {cost_rate_limit!r}.")
         if cost_horizon is not None and (int(cost_horizon) != cost_horizon or cost_horizon < 1):
@@ -259,7 +260,7 @@ class PCPO(OnPolicyAlgorithm):
         self.cost_horizon = None if cost_horizon is None else int(cost_horizon)
         if self.cost_horizon is None and self.env is not None:
             self.cost_horizon = env_horizon(self.env)
-        if cost_rate_limit is None and cost_measure == "rate":
+        if cost_rate_limit is None and cost_measure == "rate" and self.uses_cost_limit:
             if self.cost_horizon is None:
                 raise ValueError(
                     "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "

@@ -6,12 +6,14 @@ Written to ``out`` by :func:`write_report`:
 - ``curves_eval.csv`` / ``curves_train.csv``: every cell's periodic deterministic evaluations and its
   training episodes (stochastic), long format;
 - ``zero_shot_table.csv|md`` (Table I), ``compare_table.csv|md`` (Fig. 2/3's end points),
-  ``ablation_table.csv|md`` (Fig. 4's): mean and std over seeds (:mod:`.tables`);
+  ``ablation_table.csv|md`` (Fig. 4's), ``cost_measure_table.csv|md`` (episode vs rate measure, when the
+  ``measure`` stage ran): mean and std over seeds (:mod:`.tables`);
 - ``fig2_reward.png``, ``fig3_cost.png``, ``fig4_ablation.png``: mean over seeds, shaded +- std (:mod:`.figures`);
 - ``report.md``: all of it beside the paper's numbers, with the claims checked (:mod:`.claims`, the
   numbers in ``paper_figures.yml``).
 
-Every cost comes with its episode length and per-step violation share, for the deterministic
+Every episode cost comes with its cost rate (the mean over episodes of cost / length), episode length and
+per-step violation share, for the deterministic
 evaluation (``eval_*``) and the training rollouts (``train_*``, the last
 :data:`~sb3_grcpo.experiments.cells.LAST_TRAIN_EPISODES` training episodes of the stochastic policy).
 """
@@ -24,7 +26,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_grcpo.experiments.cells import LAST_TRAIN_EPISODES, write_atomic, write_csv
-from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS
+from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS, COST_MEASURE_ARMS
 from sb3_grcpo.experiments.manifest import read_manifest
 from sb3_grcpo.experiments.report.claims import PaperFigures, claims, load_paper_figures
 from sb3_grcpo.experiments.report.figures import curves_frames, write_figures
@@ -33,6 +35,7 @@ from sb3_grcpo.experiments.report.tables import (
     ablation_cells,
     aggregate,
     cells_frame,
+    cost_measure_cells,
     format_mean_std,
     load_results,
     markdown_table,
@@ -55,8 +58,8 @@ def _settings_section(manifest: dict[str, Any]) -> str:
         f"{manifest.get('source_seed')}; overrides {manifest.get('overrides') or 'none'}. Training-rollout columns "
         f"(`train`) average the last {LAST_TRAIN_EPISODES} training episodes of the stochastic policy; `eval` columns "
         "are the final deterministic evaluation. Mean ± std over the seeds that finished (population std; no ± with one "
-        "seed). Cost = tilted steps per episode; `step violation rate` = cost / length; `violation rate` = share of "
-        "episodes with any violation.\n"
+        "seed). Cost = tilted steps per episode; `cost rate` = mean over episodes of cost / length; `step violation "
+        "rate` = sum of costs / sum of lengths; `violation rate` = share of episodes with any violation.\n"
     )
 
 
@@ -99,6 +102,7 @@ def write_report(root: Path, out: Path) -> Path:
     compare = training_table(cells, list(COMPARE_METHODS))
     ablation_subset = ablation_cells(cells)
     ablation = training_table(ablation_subset, list(ABLATION_ARMS))
+    measures = training_table(cost_measure_cells(cells), list(COST_MEASURE_ARMS))
     ablation_runs = set(
         zip(ablation_subset.get("env", []), ablation_subset.get("method", []), ablation_subset.get("seed", []), strict=True)
     )
@@ -152,6 +156,26 @@ def write_report(root: Path, out: Path) -> Path:
                 "`pcpo_source_quantile` takes its cost_limit from the matching `grpcpo` cell (same env and seed): "
                 "`model.constraint.risk_map.cost_quantile(delta_target)` after that cell's Phase 1, i.e. exactly the "
                 "limit GRPCPO's quantile form starts from.\n",
+            ],
+        ),
+        (
+            "cost_measure_table",
+            measures,
+            ["env", "method"],
+            ("eval", "train"),
+            [
+                ("cost_limit", "PCPO cost limit", 1),
+                ("cost_rate_limit", "PCPO cost-rate limit", 4),
+                ("reference_quantile", "ref. quantile", 4),
+                ("delta_final", "final delta_t", 3),
+            ],
+            [
+                "## Cost measures: episode cost vs cost per step\n",
+                "\n".join(f"- `{arm}`: {text}" for arm, text in COST_MEASURE_ARMS.items()) + "\n",
+                "The episode measure constrains the mean episode cost (a policy can meet it by ending its episodes "
+                "sooner); the rate measure the mean cost per step of the policy's own steps. `ref. quantile`: the "
+                "reference quantile at delta_target in the arm's measure (episode cost, or cost per step); `final "
+                "delta_t`: GRPCPO's last risk threshold.\n",
             ],
         ),
     ]

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sb3_grcpo.common.costs import summarize_episodes
 from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
@@ -41,6 +42,12 @@ ABLATION_PANELS: list[Panel] = [
     *_COST_PANELS,
     *_STEP_SHARE_PANELS,
 ]
+
+
+def _episode_statistic(episodes: pd.DataFrame, statistic: str) -> float:
+    """One of :func:`~sb3_grcpo.common.costs.summarize_episodes`' statistics of some training episodes
+    (``cost`` and ``length`` columns)."""
+    return summarize_episodes(episodes["cost"].to_numpy(), episodes["length"].to_numpy())[statistic]
 
 
 # ------------------------------------------------------------------------------------------ curves
@@ -76,7 +83,8 @@ def eval_curve(evals: pd.DataFrame, column: str) -> pd.DataFrame:
 
 def train_curve(trains: pd.DataFrame, column: str, bin_width: int) -> pd.DataFrame:
     """Training episodes binned by the step they ended at (``bin_width`` steps), averaged per seed,
-    then mean/std over seeds. ``column="step_violation_rate"``: sum of costs / sum of lengths per bin."""
+    then mean/std over seeds. ``column="step_violation_rate"``: that statistic of each bin's episodes (sum of
+    costs / sum of lengths, :func:`~sb3_grcpo.common.costs.summarize_episodes`)."""
     upper = (np.ceil(trains["timesteps"] / bin_width) * bin_width).astype(int)
     last = trains.groupby(["env", "method", "seed"])["timesteps"].transform("max")
     # a bin is labelled by its end step; the few episodes after the last full bin join that bin
@@ -84,7 +92,7 @@ def train_curve(trains: pd.DataFrame, column: str, bin_width: int) -> pd.DataFra
     frame = trains.assign(bin=np.minimum(upper, cap))
     grouped = frame.groupby(["env", "method", "seed", "bin"])
     if column == "step_violation_rate":
-        per_seed = (grouped["cost"].sum() / grouped["length"].sum()).rename("value")
+        per_seed = grouped[["cost", "length"]].apply(lambda bin_: _episode_statistic(bin_, column)).rename("value")
     else:
         per_seed = grouped[column].mean().rename("value")
     per_seed = per_seed.reset_index()

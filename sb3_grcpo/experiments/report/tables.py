@@ -14,13 +14,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_grcpo.experiments.cells import RESULT_FILE, write_atomic, write_csv
-from sb3_grcpo.experiments.config import ABLATION_ARMS, split_env_id
+from sb3_grcpo.common.costs import summarize_episodes
+from sb3_grcpo.experiments.callbacks import TRAIN_COLUMNS
+from sb3_grcpo.experiments.cells import RESULT_FILE, summarize_training, write_atomic, write_csv
+from sb3_grcpo.experiments.config import ABLATION_ARMS, COST_MEASURE_ARMS, split_env_id
 
 #: The metrics of a table: (column stem, result path, decimals).
 METRICS: tuple[tuple[str, str, int], ...] = (
     ("reward", "mean_reward", 1),
     ("cost", "mean_cost", 2),
+    ("cost_rate", "mean_cost_rate", 3),
     ("length", "mean_length", 1),
     ("step_violation_rate", "step_violation_rate", 3),
     ("violation_rate", "violation_rate", 2),
@@ -43,6 +46,29 @@ def load_results(root: Path) -> list[dict[str, Any]]:
     return results
 
 
+def with_metrics(stats: dict[str, Any], train_episodes: Path | None = None) -> dict[str, Any]:
+    """``stats`` (a result's evaluation or training summary) with every :data:`METRICS` statistic: one that a
+    result written before it was reported lacks (e.g. ``mean_cost_rate``) is recomputed by the one summary
+    (:func:`~sb3_grcpo.common.costs.summarize_episodes`) from the per-episode lists, or, for a training summary,
+    from the cell's ``train_episodes.csv`` (:func:`~sb3_grcpo.experiments.cells.summarize_training`).
+
+    :param stats: the recorded statistics
+    :param train_episodes: the cell's ``train_episodes.csv`` when ``stats`` is its training summary
+    :return: the statistics (nan where nothing to recompute them from)
+    """
+    missing = [path for _, path, _ in METRICS if path not in stats]
+    if not missing:
+        return stats
+    if "episode_costs" in stats:
+        recomputed = summarize_episodes(stats["episode_costs"], stats["episode_lengths"])
+    elif train_episodes is not None and train_episodes.is_file():
+        rows = pd.read_csv(train_episodes)[list(TRAIN_COLUMNS)].itertuples(index=False, name=None)
+        recomputed = summarize_training(list(rows))
+    else:
+        recomputed = {}
+    return {**stats, **{path: recomputed.get(path, math.nan) for path in missing}}
+
+
 def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
     """One row per finished cell with its scalar metrics."""
     rows = []
@@ -59,15 +85,19 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
         }
         if r["kind"] == "zero-shot":
             for prefix, key in (("eval", "deterministic"), ("stoch", "stochastic")):
+                stats = with_metrics(r[key])
                 for stem, path, _ in METRICS:
-                    row[f"{prefix}_{stem}"] = r[key][path]
+                    row[f"{prefix}_{stem}"] = stats[path]
         else:
             row["budget"] = r.get("budget")
             row["seconds"] = r.get("seconds")
+            final = with_metrics(r["final_eval"])
+            train = with_metrics(r["train_last"], Path(r["_dir"]) / "train_episodes.csv" if "_dir" in r else None)
             for stem, path, _ in METRICS:
-                row[f"eval_{stem}"] = r["final_eval"][path]
-                row[f"train_{stem}"] = r["train_last"][path]
+                row[f"eval_{stem}"] = final[path]
+                row[f"train_{stem}"] = train[path]
             row["cost_limit"] = r.get("cost_limit", math.nan)
+            row["cost_rate_limit"] = r.get("cost_rate_limit", math.nan)
             grpcpo = r.get("grpcpo", {})
             row["mu_ref"] = grpcpo.get("mu_ref", math.nan)
             row["sigma_ref"] = grpcpo.get("sigma_ref", math.nan)
@@ -169,7 +199,7 @@ def training_table(cells: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
     if frame.empty:
         return pd.DataFrame()
     columns = [c for c, _, _ in metric_columns(("eval", "train"))] + ["seconds"]
-    extra = ["cost_limit", "reference_quantile", "mu_ref", "delta_final", "cost_limit_final"]
+    extra = ["cost_limit", "cost_rate_limit", "reference_quantile", "mu_ref", "delta_final", "cost_limit_final"]
     table = aggregate(frame, ["env", "method"], columns)
     for column in extra:
         table[column] = (
@@ -184,13 +214,23 @@ def training_table(cells: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
     return table.reset_index(drop=True)
 
 
-def ablation_cells(cells: pd.DataFrame) -> pd.DataFrame:
-    """The training cells of the ablation: the (env, seed) pairs where some arm beyond the full method
-    finished, each with its full-method cell, so every row of the table rests on the same seeds' runs."""
+def study_cells(cells: pd.DataFrame, arms: list[str], own_arms: list[str]) -> pd.DataFrame:
+    """The training cells of a study of ``arms``: the (env, seed) pairs where one of the study's ``own_arms``
+    finished, each with the study's other arms' cells, so every row of its table rests on the same seeds' runs."""
     train = cells[cells["kind"] == "train"] if not cells.empty else cells
     if train.empty:
         return train
-    arms = train[train["method"].isin([a for a in ABLATION_ARMS if a != "grpcpo"])]
-    pairs = set(zip(arms["env"], arms["seed"], strict=True))
+    own = train[train["method"].isin(own_arms)]
+    pairs = set(zip(own["env"], own["seed"], strict=True))
     keep = np.array([(env, seed) in pairs for env, seed in zip(train["env"], train["seed"], strict=True)], dtype=bool)
-    return train[keep & train["method"].isin(list(ABLATION_ARMS))]
+    return train[keep & train["method"].isin(arms)]
+
+
+def ablation_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The ablation's cells (:func:`study_cells`): where some arm beyond the full method finished."""
+    return study_cells(cells, list(ABLATION_ARMS), [a for a in ABLATION_ARMS if a != "grpcpo"])
+
+
+def cost_measure_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The cost-measure study's cells (:func:`study_cells`): where some arm of its own (not an ablation arm) finished."""
+    return study_cells(cells, list(COST_MEASURE_ARMS), [a for a in COST_MEASURE_ARMS if a not in ABLATION_ARMS])
