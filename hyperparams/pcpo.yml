@@ -2,6 +2,9 @@
 # [256, 256] networks, value lr 1e-3) with the package's PCPO defaults: cost limit 25 tilted steps per
 # episode, KL projection, trust region 0.01, 2048 steps per update.
 #
+# The cost measure: `cost_measure: 'rate'` in an entry constrains the mean cost per step instead of the
+# mean episode cost (the limit: `cost_rate_limit`, or `cost_limit` over the env's horizon, `cost_horizon`).
+#
 #   python -m rl_zoo3.train --algo pcpo --env HopperShortLeg-v4
 #
 # `default` serves any other env that reports info["cost"] (e.g. Safety-Gymnasium); this package's ids
