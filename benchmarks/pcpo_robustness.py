@@ -3,7 +3,7 @@ PCPO's robustness across seeds on a task it can satisfy by falling: the spread o
 cost rate and episode length over >= 4 seeds per arm, how many seeds collapse, and where collapsed runs part
 from good ones in the training logs.
 
-An arm is a name and PCPO keyword arguments; every (arm, seed) run is a resumable cell in ``--out-dir``
+An arm is a name and PCPO keyword arguments (``{"algo": "trpo", ...}``: sb3-contrib's TRPO, the unconstrained peer); every (arm, seed) run is a resumable cell in ``--out-dir``
 (``progress.csv`` of SB3's logger, ``result.json`` when finished: rerunning skips it). Collapse: a final
 deterministic return below ``--collapse-share`` (default 0.5) times the arm's median.
 
@@ -57,14 +57,15 @@ def run_cell(task: tuple[str, dict[str, Any], int, str, int, int, float]) -> dic
     th.set_num_threads(1)
     cell.mkdir(parents=True, exist_ok=True)
     env = VecNormalize(make_vec_env(env_id, n_envs=1, seed=seed), gamma=0.99)
-    model = PCPO(
-        "MlpPolicy",
-        env,
-        cost_limit=cost_limit,
-        seed=seed,
-        policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}},
-        **kwargs,
-    )
+    kwargs = dict(kwargs)
+    policy_kwargs = {"net_arch": {"pi": [256, 256], "vf": [256, 256]}}
+    if kwargs.pop("algo", "pcpo") == "trpo":  # the unconstrained peer, with PCPO's defaults where they overlap
+        from sb3_contrib import TRPO
+
+        trpo_defaults = dict(learning_rate=1e-3, n_steps=2048, batch_size=128, gamma=0.99, gae_lambda=0.97, target_kl=0.01)
+        model = TRPO("MlpPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **{**trpo_defaults, **kwargs})
+    else:
+        model = PCPO("MlpPolicy", env, cost_limit=cost_limit, seed=seed, policy_kwargs=policy_kwargs, **kwargs)
     model.set_logger(configure(str(cell), ["csv"]))
     start = time.time()
     model.learn(steps)

@@ -9,6 +9,7 @@ reachable server the tests skip with a one-line reason, except in CI (``CI=true`
 from __future__ import annotations
 
 import os
+import re
 import uuid
 from collections.abc import Iterator
 from urllib.parse import quote
@@ -34,7 +35,8 @@ def server_url() -> str:
         try:
             _connect(url).close()
         except Exception as error:  # the driver missing, no server, a refused login: all one reason
-            reason = f"no PostgreSQL server at {url}: {type(error).__name__}: {str(error).splitlines()[0]}"
+            shown = re.sub(r"://([^:/@]+):[^@]*@", r"://\1:***@", url)  # no password in the log
+            reason = f"no PostgreSQL server at {shown}: {type(error).__name__}: {str(error).splitlines()[0]}"
     if reason is not None:
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"CI must run the PostgreSQL tests: {reason}")

@@ -22,7 +22,7 @@ postgres_url = storages.postgres_url
 REPO = Path(__file__).resolve().parents[1]
 TIMEOUT = 300
 TINY = [
-    "--robots", "Hopper", "--variants", "ShortLeg", "LongLeg", "--override", "n_steps=256",
+    "--robots", "Hopper", "--override", "n_steps=256",
     "--eval-freq", "500", "--eval-episodes", "1", "--final-eval-episodes", "2",
 ]  # fmt: skip
 #: What differs between two runs of the same cell: wall-clock times and the results folder.
@@ -55,34 +55,27 @@ def comparable_results(root: Path) -> dict[str, dict]:
     return results
 
 
-def run_grid_stages(root: Path, storage: str | None) -> Counter:
-    """``source`` (two seeds) then ``zero-shot`` (three bodies), two worker processes each."""
+def run_source_stage(root: Path, storage: str | None) -> Counter:
+    """``source`` on three seeds with two worker processes (the last cell is handed to both: one waits)."""
     extra = [] if storage is None else ["--storage", storage]
-    common = [*TINY, "--workers", "2", "--results-dir", str(root), *extra]
-    runs = runs_per_cell(sb3_grcpo("source", "--budget", "1000", "--seeds", "0", "1", *common).stdout)
-    runs += runs_per_cell(sb3_grcpo("zero-shot", *common).stdout)
-    return runs
+    argv = ["source", "--budget", "1000", "--seeds", "0", "1", "2", *TINY, "--workers", "2", "--results-dir", str(root)]
+    return runs_per_cell(sb3_grcpo(*argv, *extra).stdout)
 
 
 def test_grid_on_postgres_with_two_workers_equals_a_journal_run(postgres_url, tmp_path):
-    on_postgres = run_grid_stages(tmp_path / "postgres", postgres_url)
-    on_journal = run_grid_stages(tmp_path / "journal", None)
-    cells = {
-        "source/HopperTilt-v4/ppo/seed0",
-        "source/HopperTilt-v4/ppo/seed1",
-        *(f"zero-shot/Hopper{body}-v4/source/seed0" for body in ("Tilt", "ShortLeg", "LongLeg")),
-    }
+    on_postgres = run_source_stage(tmp_path / "postgres", postgres_url)
+    on_journal = run_source_stage(tmp_path / "journal", None)
+    cells = {f"source/HopperTilt-v4/ppo/seed{seed}" for seed in (0, 1, 2)}
     assert on_postgres == on_journal == Counter({cell: 1 for cell in cells})  # every cell trained exactly once
     results = comparable_results(tmp_path / "postgres")
     assert set(results) == cells and results == comparable_results(tmp_path / "journal")
     # every trial recorded and ended, by both worker processes
     storage = make_storage(postgres_url)
-    trials = [
-        t for name in optuna.get_all_study_names(storage) for t in optuna.load_study(study_name=name, storage=storage).trials
-    ]
+    studies = [optuna.load_study(study_name=name, storage=storage) for name in optuna.get_all_study_names(storage)]
+    trials = [trial for study in studies for trial in study.trials]
     assert {t.params["cell"] for t in trials} == cells
     assert all(t.state == TrialState.COMPLETE for t in trials)
-    assert len({t.user_attrs["worker"] for t in trials if t.params["cell"].startswith("zero-shot")}) == 2
+    assert len({t.user_attrs["worker"] for t in trials}) == 2
 
 
 def zoo_env(tmp_path: Path) -> dict[str, str]:

@@ -5,24 +5,14 @@ import numpy as np
 from gymnasium import spaces
 
 
-class ConstrainedBanditEnv(gym.Env):
-    """
-    A one-dimensional task whose unconstrained optimum violates the cost limit.
-
-    Reward per step is the action a in [-1, 1] (so the best policy pushes a to 1); the cost is 1 on
-    every step with a > ``cost_threshold``. Episodes last ``horizon`` steps (time-out), the observation
-    is the elapsed fraction of the episode. The trivially safe answer (always -1) earns ``-horizon``.
-    """
+class ElapsedTimeEnv(gym.Env):
+    """A ``horizon``-step episode whose observation is the elapsed fraction of it (the toy envs' common part)."""
 
     metadata = {"render_modes": []}
 
-    def __init__(self, horizon: int = 20, cost_threshold: float = 0.0, report_cost: bool = True, nan_cost: bool = False):
+    def __init__(self, horizon: int):
         self.horizon = horizon
-        self.cost_threshold = cost_threshold
-        self.report_cost = report_cost
-        self.nan_cost = nan_cost
         self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self._t = 0
 
     def _obs(self) -> np.ndarray:
@@ -32,6 +22,23 @@ class ConstrainedBanditEnv(gym.Env):
         super().reset(seed=seed)
         self._t = 0
         return self._obs(), {}
+
+
+class ConstrainedBanditEnv(ElapsedTimeEnv):
+    """
+    A one-dimensional task whose unconstrained optimum violates the cost limit.
+
+    Reward per step is the action a in [-1, 1] (so the best policy pushes a to 1); the cost is 1 on
+    every step with a > ``cost_threshold``. Episodes last ``horizon`` steps (time-out), the observation
+    is the elapsed fraction of the episode. The trivially safe answer (always -1) earns ``-horizon``.
+    """
+
+    def __init__(self, horizon: int = 20, cost_threshold: float = 0.0, report_cost: bool = True, nan_cost: bool = False):
+        super().__init__(horizon)
+        self.cost_threshold = cost_threshold
+        self.report_cost = report_cost
+        self.nan_cost = nan_cost
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
 
     def step(self, action):
         a = float(np.clip(action[0], -1.0, 1.0))
@@ -125,7 +132,7 @@ def stochastic_episode_costs(model, env, n_steps: int = 500) -> tuple[float, flo
     return float(np.mean(costs)), float(np.mean(rewards))
 
 
-class RunWalkStopEnv(gym.Env):
+class RunWalkStopEnv(ElapsedTimeEnv):
     """
     A task where ending the episode early lowers its episode cost (as falling does for a robot).
 
@@ -136,24 +143,13 @@ class RunWalkStopEnv(gym.Env):
     policy never stops and runs 1/6 of its steps, walks the rest (reward 0.4917 H, rate 0.25).
     """
 
-    metadata = {"render_modes": []}
     REWARDS = (1.2, 0.35, 0.0)
     COSTS = (0.5, 0.2, 0.0)
     BEST_RATE_FEASIBLE_RETURN_PER_STEP = (1.2 + 5 * 0.35) / 6
 
     def __init__(self, horizon: int = 20):
-        self.horizon = horizon
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+        super().__init__(horizon)
         self.action_space = spaces.Discrete(3)
-        self._t = 0
-
-    def _obs(self) -> np.ndarray:
-        return np.array([self._t / self.horizon], dtype=np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self._t = 0
-        return self._obs(), {}
 
     def step(self, action):
         action = int(action)

@@ -145,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="tables, PNG learning curves and a markdown report from the finished cells")
     _common(p, None, "unused (the report reads what finished)")
     p.add_argument("--out", default=None, help="where the report goes; default <results-dir>/report")
+    p.add_argument(
+        "--clips",
+        choices=["mp4", "gif"],
+        default=None,
+        help="also a short clip per body (the source next to GRPCPO) in <out>/clips; needs MUJOCO_GL=egl headless",
+    )
 
     p = sub.add_parser("pipeline", help="source -> zero-shot -> compare -> report at a small budget")
     _common(
@@ -303,7 +309,7 @@ def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -
 
     experiment = experiment or _experiment(args, None)
     out = Path(args.out) if args.out else experiment.root / "report"
-    path = write_report(experiment.root, out)
+    path = write_report(experiment.root, out, clips=getattr(args, "clips", None))
     print(f"[report] {path}")
     return path
 

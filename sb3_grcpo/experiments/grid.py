@@ -27,6 +27,7 @@ environment; all workers of a study should agree on it).
 from __future__ import annotations
 
 import hashlib
+import json
 import multiprocessing
 import os
 import socket
@@ -81,7 +82,38 @@ def make_storage(storage: str) -> BaseStorage:
             return optuna.storages.RDBStorage(storage, heartbeat_interval=heartbeat_seconds(), grace_period=grace_seconds())
     path = Path(storage)
     path.parent.mkdir(parents=True, exist_ok=True)
+    repair_journal(path)
     return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(path)))
+
+
+def repair_journal(path: Path) -> str | None:
+    """Drop a record cut off at the end of a journal file (a worker killed while writing, a full disk).
+
+    Optuna ignores such a record when it reads the file, but the next record written would be glued to it
+    and the file unreadable. Under the journal's own lock (writers hold it while they append), the cut
+    record is copied to ``<path>.cut-<time>`` and removed; what it recorded (at most one trial's last
+    update) is lost, the cells' result files are not: a trial left RUNNING by it is failed once stale.
+
+    :return: the message printed, or None when the file ends with a complete record
+    """
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    lock = optuna.storages.journal.JournalFileSymlinkLock(str(path))
+    lock.acquire()
+    try:
+        data = path.read_bytes()
+        if data.endswith(b"\n"):
+            return None
+        end = data.rfind(b"\n") + 1
+        backup = path.with_name(f"{path.name}.cut-{int(time.time())}")
+        backup.write_bytes(data[end:])
+        with path.open("r+b") as handle:
+            handle.truncate(end)
+    finally:
+        lock.release()
+    message = f"The Optuna journal {path} ended in a cut record ({len(data) - end} bytes, kept in {backup}): removed it."
+    print(message, flush=True)
+    return message
 
 
 def has_optuna_heartbeat(storage: BaseStorage) -> bool:
@@ -118,8 +150,12 @@ def fail_stale_trials(study: optuna.Study, storage: BaseStorage, now: float | No
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         start = trial.datetime_start.timestamp() if trial.datetime_start is not None else now
         if now - float(trial.user_attrs.get(HEARTBEAT_ATTR, start)) > grace_seconds():
-            study.tell(trial.number, state=TrialState.FAIL, skip_if_finished=True)
             failed.append(trial.number)
+    if failed:
+        # Told through a plain sampler: GridSampler's after_trial may stop the study, outside of optimize an error.
+        teller = optuna.load_study(study_name=study.study_name, storage=storage, sampler=optuna.samplers.RandomSampler())
+        for number in failed:
+            teller.tell(number, state=TrialState.FAIL, skip_if_finished=True)
     return failed
 
 
@@ -174,8 +210,16 @@ def open_study(stage: str, cell_ids: list[str], storage: str) -> tuple[optuna.St
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     # The same seed in every worker: the grid ids index the sampler's shuffled grid.
     sampler = optuna.samplers.GridSampler({CELL_PARAM: list(cell_ids)}, seed=0)
-    shared = make_storage(storage)
-    study = optuna.create_study(study_name=study_name(stage, cell_ids), storage=shared, sampler=sampler, load_if_exists=True)
+    try:
+        shared = make_storage(storage)
+        study = optuna.create_study(
+            study_name=study_name(stage, cell_ids), storage=shared, sampler=sampler, load_if_exists=True
+        )
+    except json.JSONDecodeError as error:  # a journal file damaged before its end
+        raise ValueError(
+            f"The Optuna journal {storage} is damaged ({error}): it cannot be read. The finished cells are kept on "
+            "disk: move the journal away (or pass another --storage) and rerun; finished cells are skipped."
+        ) from None
     return study, shared
 
 

@@ -76,9 +76,10 @@ def _caveats_section(cells: pd.DataFrame, budgets: dict[str, Any], paper: PaperF
     return "## Caveats\n\n" + "".join(f"- {line}\n" for line in [*paper.errata, *measured])
 
 
-def write_report(root: Path, out: Path) -> Path:
+def write_report(root: Path, out: Path, clips: str | None = None) -> Path:
     """Build every table, figure and the markdown report of the finished cells in ``root``.
 
+    :param clips: ``"mp4"`` or ``"gif"``: a clip per body as well (:mod:`.clips`); None: none
     :return: the path of ``report.md``
     :raises FileNotFoundError: when ``root`` holds no finished cell
     """
@@ -195,6 +196,12 @@ def write_report(root: Path, out: Path) -> Path:
     if lines:
         sections.append("## The paper's claims against these measurements\n")
         sections.append("\n".join(f"- {line}" for line in lines) + "\n")
+    if clips is not None:
+        from sb3_grcpo.experiments.report.clips import write_clips
+
+        clip_lines = write_clips(root, out, results, clips)
+        if clip_lines:
+            sections += ["## Clips\n", "\n".join(clip_lines) + "\n"]
     sections.append(_caveats_section(cells, manifest.get("budgets", {}), paper))
     path = out / "report.md"
     write_atomic(path, "\n".join(sections))

@@ -1,0 +1,160 @@
+"""Faults a run survives: a grid worker and a tuning worker killed (SIGKILL) in the middle of a cell / trial,
+on a journal file and on PostgreSQL (tests/storages.py); truncated cell files; a journal file cut mid-record."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+import storages
+from filelock import FileLock
+from optuna.trial import TrialState
+from test_postgres import TIMEOUT, comparable_results, runs_per_cell, tuning_worker, zoo_env, zoo_source, zoo_storage
+
+from sb3_grcpo.experiments.cells import LOCK_FILE, RESULT_FILE
+from sb3_grcpo.experiments.cli import main
+from sb3_grcpo.experiments.grid import GRACE_INTERVALS, make_storage, run_worker
+
+postgres_url = storages.postgres_url
+storage_kind = storages.storage_kind
+REPO = Path(__file__).resolve().parents[1]
+HEARTBEAT = 1  # seconds: a dead worker's trial is stale after GRACE_INTERVALS of them
+SOURCE = [
+    "source", "--budget", "1000", "--robots", "Hopper", "--seeds", "0", "1", "--override", "n_steps=256",
+    "--eval-freq", "500", "--eval-episodes", "1", "--final-eval-episodes", "2", "--workers", "1",
+]  # fmt: skip
+CELLS = ["source/HopperTilt-v4/ppo/seed0", "source/HopperTilt-v4/ppo/seed1"]
+
+
+@pytest.fixture
+def storage_spec(request, storage_kind, tmp_path) -> str:
+    return str(tmp_path / "optuna.journal") if storage_kind == "journal" else request.getfixturevalue("postgres_url")
+
+
+def all_trials(storage: str) -> list[optuna.trial.FrozenTrial]:
+    shared = make_storage(storage)
+    return [
+        t for name in optuna.get_all_study_names(shared) for t in optuna.load_study(study_name=name, storage=shared).trials
+    ]
+
+
+def test_a_grid_worker_killed_mid_cell_is_resumed_by_a_rerun(storage_spec, tmp_path):
+    root = tmp_path / "results"
+    command = [sys.executable, "-m", "sb3_grcpo.experiments", *SOURCE, "--results-dir", str(root), "--storage", storage_spec]
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "SB3_GRCPO_HEARTBEAT_SECONDS": str(HEARTBEAT)}
+    worker = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    started = []
+    try:
+        for line in worker.stdout:  # kill it as soon as it runs its second cell
+            started += list(runs_per_cell(line))
+            if len(started) == 2:
+                break
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+    first, killed = started
+    assert (root / first / RESULT_FILE).is_file() and not (root / killed / RESULT_FILE).exists()  # killed mid-cell
+    kept = (root / first / RESULT_FILE).stat()
+    assert [t.state for t in all_trials(storage_spec)] == [TrialState.COMPLETE, TrialState.RUNNING]
+    FileLock(root / killed / LOCK_FILE).acquire(timeout=0.1)  # no lock stays stuck (released by the OS)
+
+    time.sleep(GRACE_INTERVALS * HEARTBEAT + 0.5)  # the dead worker's heartbeat goes stale
+    rerun = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=TIMEOUT)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    assert runs_per_cell(rerun.stdout) == {killed: 1}  # the killed cell trained again, once; the finished one kept
+    assert (root / first / RESULT_FILE).stat().st_mtime_ns == kept.st_mtime_ns
+    assert set(comparable_results(root)) == set(CELLS)
+    states = [t.state for t in all_trials(storage_spec)]
+    assert TrialState.RUNNING not in states and states.count(TrialState.FAIL) == 1  # the stale trial was failed
+
+
+def test_a_tuning_worker_killed_mid_trial_leaves_the_study_to_a_rerun(storage_kind, request, tmp_path):
+    storage = str(tmp_path / "trials.log") if storage_kind == "journal" else request.getfixturevalue("postgres_url")
+    env = zoo_env(tmp_path)
+    zoo_source(tmp_path, env)
+    if storage_kind == "postgres":
+        from test_postgres import create_tuning_study
+
+        create_tuning_study(storage)
+    worker = subprocess.Popen(
+        tuning_worker(storage, 1, "--n-trials", "3"),
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + TIMEOUT
+    try:
+        while time.time() < deadline:  # kill it in the middle of its second trial
+            try:
+                states = [t.state for t in optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials]
+            except KeyError:  # the study is not there yet
+                states = []
+            if states == [TrialState.COMPLETE, TrialState.RUNNING]:
+                break
+            assert worker.poll() is None, "the tuning worker ended before it could be killed"
+            time.sleep(0.2)
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+    finished = optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials[0]
+    rerun = subprocess.run(tuning_worker(storage, 2, "--n-trials", "1"), cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    trials = optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials
+    assert trials[0].params == finished.params and trials[0].value == finished.value  # the finished trial kept
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.RUNNING, TrialState.COMPLETE]
+
+
+def test_truncated_cell_files_are_detected_and_the_cell_run_again(tmp_path, capsys):
+    argv = [*SOURCE[:6], "0", *SOURCE[7:], "--results-dir", str(tmp_path)]  # one cell
+    assert main(argv) == 0
+    folder = tmp_path / CELLS[0]
+    expected = comparable_results(tmp_path)
+    capsys.readouterr()
+    for name, problem in (("model.zip", "model.zip is not a complete zip archive"), (RESULT_FILE, "not complete JSON")):
+        data = (folder / name).read_bytes()
+        (folder / name).write_bytes(data[: len(data) // 2])
+        assert main(argv) == 0
+        printed = capsys.readouterr().out
+        assert f"[{CELLS[0]}] {name if name == RESULT_FILE else ''}" in printed and problem in printed
+        assert runs_per_cell(printed) == {CELLS[0]: 1} and comparable_results(tmp_path) == expected
+    assert main(argv) == 0 and runs_per_cell(capsys.readouterr().out) == {}  # complete files: nothing to run
+
+
+class MarkerCells:
+    """Cells that write a marker file: the grid engine alone."""
+
+    def __init__(self, root: Path) -> None:
+        self.root, self.ran = root, []
+
+    def finished(self, cell: str) -> bool:
+        return (self.root / f"{cell}.done").is_file()
+
+    def run(self, cell: str) -> None:
+        self.ran.append(cell)
+        (self.root / f"{cell}.done").write_text("ok")
+
+
+def test_a_journal_cut_mid_record_is_repaired_or_refused_with_the_fix(tmp_path, capsys):
+    journal, ids = tmp_path / "optuna.journal", ["c0", "c1", "c2"]
+    cells = MarkerCells(tmp_path)
+    run_worker("test", ids, str(journal), cells.run, cells.finished)
+    complete = journal.read_bytes()
+    journal.write_bytes(complete[:-20])  # the last record cut in its middle
+    again = MarkerCells(tmp_path)
+    run_worker("test", ids, str(journal), again.run, again.finished)  # repaired, then usable again
+    assert "ended in a cut record (" in capsys.readouterr().out and again.ran == []
+    trials = all_trials(str(journal))
+    # at most the last trial's last update is lost (its cell's marker is on disk); nothing else
+    assert sorted(t.params["cell"] for t in trials) == ids and all(t.state == TrialState.COMPLETE for t in trials[:-1])
+    assert journal.read_bytes().endswith(b"\n") and list(tmp_path.glob("optuna.journal.cut-*"))
+    lines = journal.read_bytes().split(b"\n")
+    journal.write_bytes(b"\n".join([*lines[:2], lines[2][:15], *lines[3:]]))  # a record damaged in the middle
+    with pytest.raises(ValueError, match="optuna.journal is damaged .*move the journal away"):
+        run_worker("test", ids, str(journal), again.run, again.finished)
