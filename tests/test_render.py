@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -12,13 +13,25 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from test_postgres import TIMEOUT, ZOO_TINY, zoo_env, zoo_source
+from zoo_runs import TIMEOUT, ZOO_TINY, zoo_env, zoo_source
 
 from sb3_grcpo.envs import ROBOTS
 from sb3_grcpo.videos import body_frame, side_by_side, write_clip
 
 REPO = Path(__file__).resolve().parents[1]
 COMMITTED = REPO / "benchmarks/results/evaluation/cells"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def headless_gl():
+    """Skips (fails in CI) where MuJoCo gets no OpenGL context: Debian's EGL packages, see .ci/run and the README."""
+    try:
+        body_frame("HopperTilt-v4", width=16, height=16)
+    except Exception as error:  # noqa: BLE001 - any failure to render means no usable GL here
+        reason = f"no headless OpenGL for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {type(error).__name__}: {error}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"CI must run the rendering tests: {reason}")
+        pytest.skip(reason.splitlines()[0])
 
 
 @pytest.mark.parametrize("robot", ROBOTS)

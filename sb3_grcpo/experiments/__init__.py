@@ -20,7 +20,7 @@ from typing import Any
 __all__ = ["EXTRA_MODULES", "Experiment", "main", "run_cell"]
 
 #: The top-level modules of the ``experiments`` extra that the runner imports (setup.cfg's ``experiments``).
-EXTRA_MODULES = frozenset({"optuna", "pandas", "matplotlib", "seaborn", "filelock", "tabulate"})
+EXTRA_MODULES = frozenset({"optuna", "pandas", "matplotlib", "filelock", "tabulate"})
 
 
 def main(argv: Sequence[str] | None = None) -> int:
