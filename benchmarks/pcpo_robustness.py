@@ -3,7 +3,8 @@ PCPO's robustness across seeds on a task it can satisfy by falling: the spread o
 cost rate and episode length over >= 4 seeds per arm, how many seeds collapse, and where collapsed runs part
 from good ones in the training logs.
 
-An arm is a name and PCPO keyword arguments (``{"algo": "trpo", ...}``: sb3-contrib's TRPO, the unconstrained peer); every (arm, seed) run is a resumable cell in ``--out-dir``
+An arm is a name and PCPO keyword arguments (``{"algo": "trpo", ...}``: sb3-contrib's TRPO, the unconstrained
+peer); every (arm, seed) run is a resumable cell in ``--out-dir``
 (``progress.csv`` of SB3's logger, ``result.json`` when finished: rerunning skips it). Collapse: a final
 deterministic return below ``--collapse-share`` (default 0.5) times the arm's median.
 

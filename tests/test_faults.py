@@ -3,23 +3,28 @@ on a journal file and on PostgreSQL (tests/storages.py); truncated cell files; a
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import optuna
 import pytest
 import storages
 from filelock import FileLock
 from optuna.trial import TrialState
-from test_postgres import TIMEOUT, comparable_results, runs_per_cell, tuning_worker, zoo_env, zoo_source, zoo_storage
+from test_postgres import comparable_results, runs_per_cell
+from zoo_runs import STUDY, TIMEOUT, create_tuning_study, tuning_trials, tuning_worker, zoo_env, zoo_source
 
 from sb3_grcpo.experiments.cells import LOCK_FILE, RESULT_FILE
 from sb3_grcpo.experiments.cli import main
 from sb3_grcpo.experiments.grid import GRACE_INTERVALS, make_storage, run_worker
+from zoo_plugin import registration
+from zoo_plugin.errors import ZooConfigError
 
 postgres_url = storages.postgres_url
 storage_kind = storages.storage_kind
@@ -74,26 +79,24 @@ def test_a_grid_worker_killed_mid_cell_is_resumed_by_a_rerun(storage_spec, tmp_p
     assert TrialState.RUNNING not in states and states.count(TrialState.FAIL) == 1  # the stale trial was failed
 
 
-def test_a_tuning_worker_killed_mid_trial_leaves_the_study_to_a_rerun(storage_kind, request, tmp_path):
-    storage = str(tmp_path / "trials.log") if storage_kind == "journal" else request.getfixturevalue("postgres_url")
-    env = zoo_env(tmp_path)
+def tuning_storage_spec(storage_kind: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """The zoo's ``--storage``: a ``.log`` journal file (the ending the zoo reads as one) or a PostgreSQL URL."""
+    return str(tmp_path / "trials.log") if storage_kind == "journal" else request.getfixturevalue("postgres_url")
+
+
+def test_a_tuning_worker_killed_mid_trial_is_failed_and_a_rerun_completes_the_study(storage_kind, request, tmp_path):
+    storage = tuning_storage_spec(storage_kind, request, tmp_path)
+    env = {**zoo_env(tmp_path), "SB3_GRCPO_HEARTBEAT_SECONDS": str(HEARTBEAT)}
     zoo_source(tmp_path, env)
     if storage_kind == "postgres":
-        from test_postgres import create_tuning_study
-
         create_tuning_study(storage)
-    worker = subprocess.Popen(
-        tuning_worker(storage, 1, "--n-trials", "3"),
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    total = ("--max-total-trials", "2")  # the zoo counts RUNNING trials: a stale one would end the study short
+    worker = subprocess.Popen(tuning_worker(storage, 1, *total), cwd=tmp_path, env=env, stdout=subprocess.DEVNULL)
     deadline = time.time() + TIMEOUT
     try:
         while time.time() < deadline:  # kill it in the middle of its second trial
             try:
-                states = [t.state for t in optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials]
+                states = [t.state for t in tuning_trials(storage)]
             except KeyError:  # the study is not there yet
                 states = []
             if states == [TrialState.COMPLETE, TrialState.RUNNING]:
@@ -103,12 +106,85 @@ def test_a_tuning_worker_killed_mid_trial_leaves_the_study_to_a_rerun(storage_ki
     finally:
         worker.send_signal(signal.SIGKILL)
         worker.wait()
-    finished = optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials[0]
-    rerun = subprocess.run(tuning_worker(storage, 2, "--n-trials", "1"), cwd=tmp_path, env=env, capture_output=True, text=True)
+    finished = tuning_trials(storage)[0]
+
+    time.sleep(GRACE_INTERVALS * HEARTBEAT + 0.5)  # the dead worker's heartbeat goes stale
+    rerun = subprocess.run(tuning_worker(storage, 2, *total), cwd=tmp_path, env=env, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-3000:]
-    trials = optuna.load_study(study_name="grpcpo-hopper", storage=zoo_storage(storage)).trials
+    assert "failed the stale trial(s) [1]" in rerun.stdout
+    trials = tuning_trials(storage)
     assert trials[0].params == finished.params and trials[0].value == finished.value  # the finished trial kept
-    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.RUNNING, TrialState.COMPLETE]
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.COMPLETE]
+
+
+def zoo_manager(tmp_path: Path, storage: str, **kwargs) -> Any:
+    """The zoo's ExperimentManager for ``-optimize`` on ``storage`` (with this package's patches); the tests give
+    it an objective of their own, so no model is trained."""
+    import rl_zoo3.exp_manager as exp_manager
+
+    registration.register()
+    assert hasattr(exp_manager.ExperimentManager.hyperparameters_optimization, "zoo_hyperparameters_optimization")
+    settings = dict(optimize_hyperparameters=True, storage=storage, study_name=STUDY, sampler="random", pruner="none")
+    settings.update(no_optim_plots=True, verbose=0, **kwargs)
+    return exp_manager.ExperimentManager(argparse.Namespace(), "ppo", "CartPole-v1", str(tmp_path / "logs"), **settings)
+
+
+def test_a_running_zoo_trial_keeps_its_heartbeat_while_a_new_worker_fails_stale_ones(
+    storage_kind, request, tmp_path, monkeypatch
+):
+    storage = tuning_storage_spec(storage_kind, request, tmp_path)
+    monkeypatch.setenv("SB3_GRCPO_HEARTBEAT_SECONDS", str(HEARTBEAT))
+    manager = zoo_manager(tmp_path, storage, n_trials=1)
+    seen = []
+
+    def objective(trial: optuna.Trial) -> float:
+        time.sleep(GRACE_INTERVALS * HEARTBEAT + 0.5)  # longer than a trial may go without a heartbeat
+        registration.open_tuning_storage(storage, STUDY)  # a second worker starting now
+        seen.append([t.state for t in tuning_trials(storage)])
+        return 1.0
+
+    manager.objective = objective
+    manager.hyperparameters_optimization()
+    assert seen == [[TrialState.RUNNING]]  # alive: not failed as a dead worker's
+    assert [t.state for t in tuning_trials(storage)] == [TrialState.COMPLETE]
+    assert manager.objective is objective  # the patch restored what it wrapped
+
+
+def cut_last_record(journal: Path) -> None:
+    """Cut the journal's last record in its middle (a worker killed while it wrote, a full disk)."""
+    journal.write_bytes(journal.read_bytes()[:-20])
+
+
+def damage_a_record_after_checking_the_repair(journal: Path) -> None:
+    """Check that the cut record was removed (and kept beside the journal), then damage an earlier record."""
+    assert journal.read_bytes().endswith(b"\n") and list(journal.parent.glob(f"{journal.name}.cut-*"))
+    lines = journal.read_bytes().split(b"\n")
+    journal.write_bytes(b"\n".join([*lines[:2], lines[2][:15], *lines[3:]]))
+
+
+def test_a_cut_zoo_journal_is_repaired_before_the_zoo_opens_it(tmp_path, capsys):
+    journal = tmp_path / "trials.log"
+
+    def optimize(n_trials: int) -> None:
+        manager = zoo_manager(tmp_path, str(journal), n_trials=n_trials)
+        manager.objective = lambda trial: float(trial.number)
+        manager.hyperparameters_optimization()
+
+    optimize(2)
+    cut_last_record(journal)  # the last record: trial 1's end
+    capsys.readouterr()
+    optimize(1)
+    assert "ended in a cut record (" in capsys.readouterr().out
+    trials = tuning_trials(str(journal))
+    # trial 1's last update is lost (it stays RUNNING until stale); trial 0 is kept, and the study goes on
+    assert [(t.state, t.value) for t in trials] == [
+        (TrialState.COMPLETE, 0.0),
+        (TrialState.RUNNING, None),
+        (TrialState.COMPLETE, 2.0),
+    ]
+    damage_a_record_after_checking_the_repair(journal)
+    with pytest.raises(ZooConfigError, match="trials.log is damaged .*Move it away"):
+        optimize(1)
 
 
 def test_truncated_cell_files_are_detected_and_the_cell_run_again(tmp_path, capsys):
@@ -145,16 +221,13 @@ def test_a_journal_cut_mid_record_is_repaired_or_refused_with_the_fix(tmp_path, 
     journal, ids = tmp_path / "optuna.journal", ["c0", "c1", "c2"]
     cells = MarkerCells(tmp_path)
     run_worker("test", ids, str(journal), cells.run, cells.finished)
-    complete = journal.read_bytes()
-    journal.write_bytes(complete[:-20])  # the last record cut in its middle
+    cut_last_record(journal)
     again = MarkerCells(tmp_path)
     run_worker("test", ids, str(journal), again.run, again.finished)  # repaired, then usable again
     assert "ended in a cut record (" in capsys.readouterr().out and again.ran == []
     trials = all_trials(str(journal))
     # at most the last trial's last update is lost (its cell's marker is on disk); nothing else
     assert sorted(t.params["cell"] for t in trials) == ids and all(t.state == TrialState.COMPLETE for t in trials[:-1])
-    assert journal.read_bytes().endswith(b"\n") and list(tmp_path.glob("optuna.journal.cut-*"))
-    lines = journal.read_bytes().split(b"\n")
-    journal.write_bytes(b"\n".join([*lines[:2], lines[2][:15], *lines[3:]]))  # a record damaged in the middle
+    damage_a_record_after_checking_the_repair(journal)
     with pytest.raises(ValueError, match="optuna.journal is damaged .*move the journal away"):
         run_worker("test", ids, str(journal), again.run, again.finished)

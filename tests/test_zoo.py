@@ -24,6 +24,8 @@ import optuna
 import pandas as pd
 import pytest
 import yaml
+import zoo_runs
+from zoo_runs import journal_tuning_study, tuning_trials, tuning_worker, zoo_source
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
 from sb3_grcpo.common.hyperparams import check_hyperparameter_names
@@ -50,14 +52,7 @@ TIMEOUT = 240
 @pytest.fixture(scope="module")
 def zoo_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     """Environment for subprocesses: the shipped .pth processed at start, this working tree first."""
-    root = tmp_path_factory.mktemp("zoo_site")
-    site_dir, shim = root / "site", root / "shim"
-    site_dir.mkdir()
-    shim.mkdir()
-    shutil.copyfile(REPO / "zoo_plugin" / "_hook.pth", site_dir / "sb3_grcpo_zoo.pth")
-    (shim / "sitecustomize.py").write_text(f"import site\nsite.addsitedir({str(site_dir)!r})\n")
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(shim), str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env = zoo_runs.zoo_env(tmp_path_factory.mktemp("zoo_site"))
     env.setdefault("MUJOCO_GL", "egl")
     env["PYTHONWARNINGS"] = "ignore::DeprecationWarning"
     return env
@@ -82,7 +77,7 @@ def train(algo: str, env_id: str, cwd: Path, env: dict[str, str], *extra: str, h
 def source_logs(tmp_path_factory: pytest.TempPathFactory, zoo_env: dict[str, str]) -> Path:
     """A folder with the zoo's PPO source run logs/ppo/HopperTilt-v4_1 (tiny), made by the zoo's command."""
     folder = tmp_path_factory.mktemp("chain")
-    train("ppo", "HopperTilt-v4", folder, zoo_env, "--eval-freq", "-1", hyperparams=[*TINY, TINY_NET])
+    zoo_source(folder, zoo_env)  # the zoo's ppo run with FAST, TINY and TINY_NET, made once per process
     assert (folder / "logs/ppo/HopperTilt-v4_1/HopperTilt-v4.zip").is_file()
     return folder
 
@@ -578,60 +573,9 @@ def test_ppo_source_then_grpcpo_chain_with_no_extra_flags(zoo_env, source_logs):
     assert "Loading logs/grpcpo/HopperShortLeg-v4_1/HopperShortLeg-v4.zip" in enjoyed.stdout
 
 
-def test_optimize_two_workers_share_one_journal_study(zoo_env, source_logs):
-    def worker(seed: int, *extra: str) -> list[str]:
-        return [
-            sys.executable,
-            "-m",
-            "rl_zoo3.train",
-            "--algo",
-            "grpcpo",
-            "--env",
-            "HopperShortLeg-v4",
-            "-optimize",
-            "--storage",
-            "trials.log",
-            "--study-name",
-            "grpcpo-hopper",
-            "-n",
-            "512",
-            "--n-evaluations",
-            "1",
-            "--eval-episodes",
-            "2",
-            "--sampler",
-            "random",
-            "--pruner",
-            "none",
-            "--no-optim-plots",
-            "--num-threads",
-            "1",
-            "--seed",
-            str(seed),
-            *extra,
-            "--hyperparams",
-            *TINY,
-            "n_reference_episodes:3",
-            "tuning_cost_budget:0.0",
-        ]
-
-    workers = [
-        subprocess.Popen(
-            worker(seed, "--n-trials", "1"),
-            cwd=source_logs,
-            env=zoo_env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for seed in (1, 2)
-    ]
-    for process in workers:
-        out, err = process.communicate(timeout=TIMEOUT)
-        assert process.returncode == 0, f"{out[-3000:]}\n{err[-5000:]}"
-
-    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(source_logs / "trials.log")))
-    trials = optuna.load_study(study_name="grpcpo-hopper", storage=storage).trials
+def test_optimize_two_workers_share_one_journal_study(zoo_env, tmp_path):
+    journal = str(tmp_path / "trials.log")
+    trials = journal_tuning_study(tmp_path, zoo_env)  # zoo_runs.run_tuning_workers: two workers, one trial each
     assert sorted(trial.number for trial in trials) == [0, 1]
     assert all(trial.state == optuna.trial.TrialState.COMPLETE for trial in trials)
     assert len({trial.user_attrs["worker"] for trial in trials}) == 2  # one trial from each process
@@ -643,9 +587,9 @@ def test_optimize_two_workers_share_one_journal_study(zoo_env, source_logs):
         assert trial.value == pytest.approx(attrs["score"]) == pytest.approx(attrs["reward"] - 10.0 * attrs["episode_cost"])
 
     # a third worker finds the study at --max-total-trials and runs none
-    result = run(worker(3, "--max-total-trials", "2")[1:], source_logs, zoo_env)
+    result = run(tuning_worker(journal, 3, "--max-total-trials", "2")[1:], tmp_path, zoo_env)
     assert "Number of finished trials:  2" in result.stdout
-    assert len(optuna.load_study(study_name="grpcpo-hopper", storage=storage).trials) == 2
+    assert len(tuning_trials(journal)) == 2
 
 
 def test_bad_input_fails_before_training_with_the_fix_and_no_traceback(zoo_env, tmp_path):

@@ -8,7 +8,7 @@ rl_zoo3 has no plugin interface, so this changes a few of its objects. The regis
   (importing sb3_grcpo registers the ``{Robot}{ShortLeg,LongLeg,Tilt}-v{4,5}`` env ids);
 - ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``: our samplers.
 
-The patches, each standing in for one zoo function (tests/test_zoo.py covers each):
+The patches, each standing in for one zoo function (tests/test_zoo.py covers 1-3, tests/test_faults.py 4):
 
 1. ``ExperimentManager.read_hyperparameters`` is wrapped (:func:`read_hyperparameters`). The zoo reads
    ``-conf`` or else only its own ``hyperparams/{algo}.yml``, and has no hook between reading the
@@ -26,13 +26,27 @@ The patches, each standing in for one zoo function (tests/test_zoo.py covers eac
 3. ``sys.excepthook`` (Python's, not the zoo's): a :class:`~zoo_plugin.errors.ZooConfigError` reaching the top
    of ``python -m rl_zoo3.train`` prints its message without a traceback; any other exception goes to the
    previous hook. The zoo's ``train()`` catches nothing, so there is no zoo function to stand in for.
+4. ``ExperimentManager.hyperparameters_optimization`` is wrapped (:func:`hyperparameters_optimization`). The
+   zoo opens ``--storage`` itself: a ``.log`` journal file as it is, an RDB URL string handed to
+   ``optuna.create_study`` (an ``RDBStorage`` without a heartbeat). So a killed worker's trial stayed RUNNING,
+   and ``--max-total-trials`` (which counts RUNNING trials) ended the study short. Before the zoo's function,
+   ``--storage`` is opened as the runner opens its own (:func:`sb3_grcpo.experiments.grid.make_storage`): a
+   journal file whose last record was cut is repaired, an RDB URL gets Optuna's heartbeat
+   (``SB3_GRCPO_HEARTBEAT_SECONDS``); the study's stale RUNNING trials (a dead worker's) are failed
+   (:func:`~sb3_grcpo.experiments.grid.fail_stale_trials`). While the zoo's function runs,
+   ``rl_zoo3.exp_manager.optuna`` (the module name it calls ``create_study`` through) is bound to a copy of
+   optuna whose ``create_study`` takes that storage, so Optuna beats for RDB trials and fails stale ones before
+   each trial, and ``self.objective`` runs each trial inside
+   :func:`~sb3_grcpo.experiments.grid.journal_heartbeat` (a journal trial's ``heartbeat`` user attribute).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
+from collections.abc import Iterator
 from typing import Any
 
 from sb3_grcpo.common.hyperparams import (
@@ -186,6 +200,100 @@ def read_hyperparameters(zoo_read_hyperparameters: Any) -> Any:
     return wrapper
 
 
+def open_tuning_storage(spec: str | None, study_name: str | None) -> Any:
+    """The storage of an ``-optimize`` run's ``--storage``, opened by :func:`sb3_grcpo.experiments.grid.make_storage`
+    (a ``.log`` journal file repaired when its last record was cut, an RDB URL with Optuna's heartbeat), with the
+    stale RUNNING trials of the study ``study_name`` failed.
+
+    :return: the storage; None without ``--storage`` or for one the zoo reads as neither (left to the zoo)
+    :raises ZooConfigError: when the journal file is damaged before its end
+    """
+    import json
+
+    import optuna
+    from optuna.trial import TrialState
+
+    from sb3_grcpo.experiments.grid import fail_stale_trials, grace_seconds, make_storage
+
+    if spec is None or not (spec.endswith(".log") or "://" in spec):
+        return None
+    try:
+        storage = make_storage(spec)
+        study = None if study_name is None else optuna.load_study(study_name=study_name, storage=storage)
+    except KeyError:  # no such study yet: the zoo creates it
+        return storage
+    except json.JSONDecodeError as error:
+        raise ZooConfigError(
+            f"The Optuna journal {spec} is damaged ({error}): it cannot be read. Move it away (or pass another "
+            "--storage) and rerun; the trials it held are lost, the logs of their runs are kept."
+        ) from None
+    if study is not None:
+        running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+        fail_stale_trials(study, storage)
+        failed = [t.number for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)) if t.number in running]
+        if failed:
+            print(
+                f"Study {study_name}: failed the stale trial(s) {failed}, RUNNING without a heartbeat for more than "
+                f"{grace_seconds()} s (a dead worker's).",
+                flush=True,
+            )
+    return storage
+
+
+@contextlib.contextmanager
+def _bound(owner: Any, name: str, value: Any) -> Iterator[None]:
+    """``owner.name`` is ``value`` inside the block; afterwards what it was (or unset, if ``owner`` only inherited it)."""
+    own = vars(owner)
+    missing = object()
+    previous = own.get(name, missing)
+    setattr(owner, name, value)
+    try:
+        yield
+    finally:
+        if previous is missing:
+            delattr(owner, name)
+        else:
+            setattr(owner, name, previous)
+
+
+def optuna_creating_studies_on(storage: Any) -> Any:
+    """A copy of the ``optuna`` module whose ``create_study`` puts every study on ``storage``."""
+    import types
+
+    import optuna
+
+    view = types.ModuleType(optuna.__name__, optuna.__doc__)
+    view.__dict__.update(vars(optuna))
+    view.create_study = lambda **kwargs: optuna.create_study(**{**kwargs, "storage": storage})  # type: ignore[attr-defined]
+    return view
+
+
+def hyperparameters_optimization(zoo_hyperparameters_optimization: Any) -> Any:
+    """Patch 4 (module docstring): ``ExperimentManager.hyperparameters_optimization`` on ``--storage`` opened by
+    :func:`open_tuning_storage`, each trial with a heartbeat."""
+
+    @functools.wraps(zoo_hyperparameters_optimization)
+    def wrapper(self: Any) -> None:
+        storage = open_tuning_storage(self.storage, self.study_name)
+        if storage is None:
+            return zoo_hyperparameters_optimization(self)
+        import rl_zoo3.exp_manager as exp_manager
+
+        from sb3_grcpo.experiments.grid import journal_heartbeat
+
+        zoo_objective = self.objective
+
+        def objective(trial: Any) -> float:
+            with journal_heartbeat(storage, trial):
+                return zoo_objective(trial)
+
+        with _bound(exp_manager, "optuna", optuna_creating_studies_on(storage)), _bound(self, "objective", objective):
+            return zoo_hyperparameters_optimization(self)
+
+    wrapper.zoo_hyperparameters_optimization = zoo_hyperparameters_optimization  # type: ignore[attr-defined]
+    return wrapper
+
+
 def excepthook(previous: Any) -> Any:
     """Patch 3 (module docstring): ``previous`` (``sys.excepthook``) that prints a ZooConfigError's message alone
     (set ``SB3_GRCPO_TRACEBACK=1`` for the traceback)."""
@@ -214,5 +322,9 @@ def register() -> None:
     manager = exp_manager.ExperimentManager
     if not hasattr(manager.read_hyperparameters, "zoo_read_hyperparameters"):
         manager.read_hyperparameters = read_hyperparameters(manager.read_hyperparameters)  # type: ignore[method-assign]
+    if not hasattr(manager.hyperparameters_optimization, "zoo_hyperparameters_optimization"):
+        manager.hyperparameters_optimization = hyperparameters_optimization(  # type: ignore[method-assign]
+            manager.hyperparameters_optimization
+        )
     if not hasattr(sys.excepthook, "sb3_grcpo_previous"):
         sys.excepthook = excepthook(sys.excepthook)
