@@ -167,6 +167,8 @@ def test_bad_sources_are_refused(tmp_path, hopper_source):
     (tmp_path / "empty_run").mkdir()
     with pytest.raises(FileNotFoundError, match="no single model zip"):
         GRPCPO.load_source(tmp_path / "empty_run", env="HopperShortLeg-v4")
+    with pytest.raises(ValueError, match="reference_source is for the random-initialisation ablation"):
+        GRPCPO("MlpPolicy", "HopperShortLeg-v4", source=hopper_source, reference_source=tmp_path / "other.zip")
 
 
 def test_env_without_cost_is_refused_before_training(tmp_path):

@@ -92,6 +92,12 @@ class GRPCPO(PCPO, ReferenceLearner):
             raise ValueError(f"Unknown risk_linearization {risk_linearization!r}: use 'quantile' (default) or 'chain'.")
         if n_reference_episodes < 2:
             raise ValueError(f"n_reference_episodes must be >= 2 (a std needs two episodes), got {n_reference_episodes}.")
+        if source is not None and reference_source is not None and str(source) != str(reference_source):
+            raise ValueError(
+                f"source={str(source)!r} and reference_source={str(reference_source)!r} differ: the env carries one "
+                "checkpoint's VecNormalize statistics, so pi_ref is the source being fine-tuned. reference_source is "
+                "for the random-initialisation ablation: pass source=None with it, or leave it out."
+            )
         self.reference_source = None if reference_source is None else str(reference_source)
         self.delta_target = delta_target
         self.alpha = alpha
