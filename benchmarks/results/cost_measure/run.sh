@@ -33,5 +33,4 @@ cp "$RESULTS/manifest.json" "$HERE/cells/"
   cd "$RESULTS"
   find train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv -o -name progress.csv \) -print0
 ) | (cd "$RESULTS" && xargs -0 cp --parents -t "$HERE/cells")
-cp -r "$RESULTS/source" "$HERE/cells/" 2>/dev/null || true
 "${S[@]}" report --results-dir "$HERE/cells" --out "$HERE"
