@@ -16,6 +16,7 @@ from sb3_grcpo import GRPCPO
 from sb3_grcpo.common.callbacks import ReferenceCostCallback
 
 TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)
+BANDIT = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -127,14 +128,13 @@ def bandit_source(tmp_path):
 
 def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
     path = bandit_source(tmp_path)
-    kwargs = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
     model = GRPCPO.load_source(
         path,
         make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0),
         delta_target=0.2,
         delta_min=0.1,
         n_reference_episodes=30,
-        **kwargs,
+        **BANDIT,
     )
     model.learn(6000)
     ppo = PPO.load(path, env=make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0), n_steps=100, batch_size=100, gamma=0.95)
@@ -206,11 +206,7 @@ def test_chain_recovery_moves_the_policy_down_the_cost(tmp_path):
         make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=0),
         risk_linearization="chain",
         n_reference_episodes=30,
-        n_steps=100,
-        batch_size=100,
-        gamma=0.95,
-        target_kl=0.02,
-        seed=0,
+        **BANDIT,
     )
     model.learn(400)
     with th.no_grad():

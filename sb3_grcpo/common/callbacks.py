@@ -23,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, check_cost_measure, read_costs
+from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, check_cost_measure, episode_cost_rates, read_costs
 from sb3_grcpo.common.risk import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network, plot_risk_map
 
 __all__ = [
@@ -76,7 +76,7 @@ class ReferenceRollouts:
     @property
     def episode_cost_rates(self) -> np.ndarray:
         """Each episode's mean cost per step, ``J_i / length_i``, shape (N,)."""
-        return self.episode_costs / np.maximum(self.episode_lengths, 1)
+        return episode_cost_rates(self.episode_costs, self.episode_lengths)
 
     def measure_values(self, cost_measure: str) -> np.ndarray:
         """The reference values of ``cost_measure``: the episode costs ("episode") or their cost rates ("rate")."""

@@ -36,6 +36,7 @@ __all__ = [
     "check_cost_measure",
     "describe_sub_env",
     "env_horizon",
+    "episode_cost_rates",
     "measure_cost",
     "read_cost",
     "read_costs",
@@ -221,6 +222,11 @@ class EpisodeCostTracker:
             self._step_costs[i] = []
 
 
+def episode_cost_rates(episode_costs: Sequence[float] | np.ndarray, episode_lengths: Sequence[int] | np.ndarray) -> np.ndarray:
+    """Each episode's mean cost per step, ``cost_i / length_i`` (lengths must be >= 1), float64."""
+    return np.asarray(episode_costs, dtype=np.float64) / np.asarray(episode_lengths, dtype=np.float64)
+
+
 def summarize_episodes(
     episode_costs: Sequence[float] | np.ndarray,
     episode_lengths: Sequence[int] | np.ndarray,
@@ -255,7 +261,7 @@ def summarize_episodes(
     lengths = np.asarray(episode_lengths, dtype=float)
     if np.any(lengths < 1):
         raise ValueError(f"Episode lengths must be >= 1, got {np.asarray(episode_lengths).tolist()}.")
-    rates = costs / lengths
+    rates = episode_cost_rates(costs, lengths)
     stats: dict[str, Any] = {}
     if episode_rewards is not None:
         rewards = np.asarray(episode_rewards, dtype=float)
