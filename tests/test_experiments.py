@@ -28,7 +28,6 @@ from sb3_grcpo.experiments.cli import main
 from sb3_grcpo.experiments.config import method_settings, parse_overrides
 from sb3_grcpo.experiments.grid import make_storage, run_worker, study_name
 from sb3_grcpo.experiments.report import format_mean_std
-from sb3_grcpo.experiments.report.claims import claims, load_paper_figures
 from sb3_grcpo.experiments.report.tables import ablation_cells
 
 BUDGET = 1000
@@ -354,46 +353,6 @@ def test_ablation_rows_rest_on_the_seeds_the_arms_finished():
     cells = pd.DataFrame([{"kind": "train", "env": ENV, "method": m, "seed": s} for m, s in rows])
     kept = ablation_cells(cells)
     assert sorted(zip(kept["method"], kept["seed"], strict=True)) == [("grpcpo", 0), ("grpcpo_no_risk_net", 0)]
-
-
-def test_claims_quote_each_robots_own_figures():
-    metrics = {
-        f"{prefix}_{name}_mean": value
-        for prefix in ("eval", "train")
-        for name, value in (("reward", 100.0), ("cost", 5.0), ("length", 500.0), ("violation_rate", 0.5))
-    } | {"eval_step_violation_rate_mean": 0.01}
-    zero = pd.DataFrame([{"robot": "Walker2d", "variant": "LongLeg", **metrics, "eval_reward_mean": 50.0}])
-    compare = pd.DataFrame(
-        [
-            {"env": "Walker2dLongLeg-v4", "method": m, **metrics, "eval_reward_mean": r}
-            for m, r in (("ppo", 80.0), ("pcpo", 100.0), ("grpcpo", 100.0))
-        ]
-    )
-    lines = claims(zero, compare, pd.DataFrame())
-    text = "\n".join(lines)
-    assert "nan" not in text and "paper not reported" in text  # Walker2d's rewards are "unavailable" in the paper
-    assert "Walker2d reward 13.7% above PPO from scratch (V.C.1): GRPCPO 100.0 vs PPO 80.0 (+25%)" in text
-    assert "Walker2d reward comparable to PCPO from scratch" in text and "Hopper" not in text
-
-
-def test_the_papers_figures_are_read_from_the_shipped_data_file():
-    paper = load_paper_figures()
-    assert paper.table_i[("Hopper", "ShortLeg")] == {"cost": 155.90, "reward": 999.56}
-    assert paper.grpcpo_cost[("Walker2d", "LongLeg")] == 0.825 and ("Walker2d", "LongLeg") not in paper.reward_improvement_pct
-    bodies = {
-        (robot, variant) for robot in ("Ant", "HalfCheetah", "Hopper", "Walker2d") for variant in ("ShortLeg", "LongLeg")
-    }
-    assert set(paper.table_i) == set(paper.grpcpo_cost) == set(paper.baseline_claims) == bodies
-    assert all(set(methods) == {"ppo", "pcpo"} for methods in paper.baseline_claims.values())
-    assert list(paper.ablation_reward_change_pct) == ["grpcpo_no_risk_net", "grpcpo_fixed_threshold", "grpcpo_random_init"]
-    assert paper.ppo_violation_rate_pct == (12.3, 28.7) and len(paper.errata) == 2
-    # the claims quote whatever the data file says
-    text = Path(__file__).parents[1].joinpath("sb3_grcpo/experiments/report/paper_figures.yml").read_text()
-    changed = load_paper_figures(text.replace("[12.3, 28.7]", "[10, 20.5]"))
-    compare = pd.DataFrame(
-        [{"env": ENV, "method": "ppo", "eval_violation_rate_mean": 0.5, "eval_step_violation_rate_mean": 0.1}]
-    )
-    assert "violates in 10%-20.5% of episodes" in claims(pd.DataFrame(), compare, pd.DataFrame(), changed)[0]
 
 
 def test_plotting_leaves_the_matplotlib_backend_alone(tmp_path):

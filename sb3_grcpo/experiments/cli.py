@@ -146,6 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, None, "unused (the report reads what finished)")
     p.add_argument("--out", default=None, help="where the report goes; default <results-dir>/report")
     p.add_argument(
+        "--add-results-dir",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="another results folder (repeatable): a robot's cells come from the last folder holding one of them",
+    )
+    p.add_argument(
         "--clips",
         choices=["mp4", "gif"],
         default=None,
@@ -309,7 +316,8 @@ def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -
 
     experiment = experiment or _experiment(args, None)
     out = Path(args.out) if args.out else experiment.root / "report"
-    path = write_report(experiment.root, out, clips=getattr(args, "clips", None))
+    roots = [experiment.root, *(Path(d) for d in getattr(args, "add_results_dir", []))]
+    path = write_report(roots, out, clips=getattr(args, "clips", None))
     print(f"[report] {path}")
     return path
 

@@ -9,6 +9,7 @@ Written to ``out`` by :func:`write_report`:
   ``ablation_table.csv|md`` (Fig. 4's), ``cost_measure_table.csv|md`` (episode vs rate measure, when the
   ``measure`` stage ran): mean and std over seeds (:mod:`.tables`);
 - ``fig2_reward.png``, ``fig3_cost.png``, ``fig4_ablation.png``: mean over seeds, shaded +- std (:mod:`.figures`);
+- ``claims.csv``: one row per paper number, with ours, the spread, seeds, budget and a verdict (:mod:`.claims`);
 - ``report.md``: all of it beside the paper's numbers, with the claims checked (:mod:`.claims`, the
   numbers in ``paper_figures.yml``).
 
@@ -20,15 +21,22 @@ evaluation (``eval_*``) and the training rollouts (``train_*``, the last
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from sb3_grcpo.experiments.cells import LAST_TRAIN_EPISODES, write_atomic, write_csv
+from sb3_grcpo.experiments.cells import LAST_TRAIN_EPISODES, robot_of, write_atomic, write_csv
 from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS, COST_MEASURE_ARMS
 from sb3_grcpo.experiments.manifest import read_manifest
-from sb3_grcpo.experiments.report.claims import PaperFigures, claims, load_paper_figures
+from sb3_grcpo.experiments.report.claims import (
+    PaperFigures,
+    budget_labels,
+    claim_table,
+    claims_markdown,
+    load_paper_figures,
+)
 from sb3_grcpo.experiments.report.figures import curves_frames, write_figures
 from sb3_grcpo.experiments.report.tables import (
     Column,
@@ -45,7 +53,7 @@ from sb3_grcpo.experiments.report.tables import (
     zero_shot_table,
 )
 
-__all__ = ["ablation_cells", "claims", "format_mean_std", "load_paper_figures", "write_report"]
+__all__ = ["ablation_cells", "claim_table", "format_mean_std", "load_paper_figures", "write_report"]
 
 
 def _settings_section(manifest: dict[str, Any]) -> str:
@@ -76,20 +84,45 @@ def _caveats_section(cells: pd.DataFrame, budgets: dict[str, Any], paper: PaperF
     return "## Caveats\n\n" + "".join(f"- {line}\n" for line in [*paper.errata, *measured])
 
 
-def write_report(root: Path, out: Path, clips: str | None = None) -> Path:
+def robot_results(roots: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
+    """The finished cells of several results folders, each robot's from one folder: the last of ``roots``
+    that holds a cell of it (so a folder with a newer source replaces an older folder's robot whole).
+
+    :return: the results, and robot -> the folder its cells come from
+    """
+    unique = {Path(root).resolve(): Path(root) for root in reversed(list(roots))}  # a folder named twice: once
+    by_root = [(root, load_results(root)) for root in reversed(list(unique.values()))]
+    owner: dict[str, Path] = {}
+    for root, results in by_root:
+        for result in results:
+            owner[robot_of(result["env"])] = root
+    kept = [result for root, results in by_root for result in results if owner[robot_of(result["env"])] == root]
+    return kept, owner
+
+
+def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = None) -> Path:
     """Build every table, figure and the markdown report of the finished cells in ``root``.
 
-    :param clips: ``"mp4"`` or ``"gif"``: a clip per body as well (:mod:`.clips`); None: none
+    :param root: a results folder, or several: each robot's cells then come from the last folder holding
+        one of its cells (:func:`robot_results`), and the settings of each folder are listed
+    :param clips: ``"mp4"`` or ``"gif"``: a clip per body as well (:mod:`.clips`, one results folder only);
+        None: none
     :return: the path of ``report.md``
-    :raises FileNotFoundError: when ``root`` holds no finished cell
+    :raises FileNotFoundError: when no folder holds a finished cell
+    :raises ValueError: clips asked for with several folders
     """
-    results = load_results(root)
+    roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
+    roots = list({r.resolve(): r for r in reversed(roots)}.values())[::-1]
+    if clips is not None and len(roots) > 1:
+        raise ValueError("Clips read the models of one results folder: pass one --results-dir with --clips.")
+    results, owner = robot_results(roots)
     if not results:
+        folders = " ".join(str(r) for r in roots)
         raise FileNotFoundError(
-            f"No finished cell in {root}: run `sb3-grcpo source` / `compare` with --results-dir {root} first."
+            f"No finished cell in {folders}: run `sb3-grcpo source` / `compare` with --results-dir {roots[0]} first."
         )
     out.mkdir(parents=True, exist_ok=True)
-    manifest = read_manifest(root) or {}
+    manifests = {r: read_manifest(r) or {} for r in roots if r in owner.values()}
     paper = load_paper_figures()
     cells = cells_frame(results)
     evals, trains = curves_frames(results)
@@ -108,7 +141,11 @@ def write_report(root: Path, out: Path, clips: str | None = None) -> Path:
         zip(ablation_subset.get("env", []), ablation_subset.get("method", []), ablation_subset.get("seed", []), strict=True)
     )
 
-    sections = ["# sb3-grcpo evaluation report\n", _settings_section(manifest)]
+    sections = ["# sb3-grcpo evaluation report\n"]
+    for folder, settings in manifests.items():
+        robots = sorted(robot for robot, r in owner.items() if r == folder)
+        prefix = f"`{folder}` ({', '.join(robots)}): " if len(manifests) > 1 else ""
+        sections.append(prefix + _settings_section(settings))
     sections.append(
         f"Finished cells: {len(cells)} ({', '.join(f'{k}: {v}' for k, v in cells['kind'].value_counts().items())}); the list "
         "is `cells.csv`.\n"
@@ -184,7 +221,8 @@ def write_report(root: Path, out: Path, clips: str | None = None) -> Path:
         if not table.empty:
             sections += [*texts, write_table(out / stem, table, keys, prefixes, extra)]
 
-    figures = write_figures(out, cells, evals, trains, ablation_runs, int(manifest.get("eval_freq", 10_000)))
+    bin_width = min(int(m.get("eval_freq", 10_000)) for m in manifests.values())
+    figures = write_figures(out, cells, evals, trains, ablation_runs, bin_width)
     if figures:
         sections.append("## Learning curves\n")
         sections.append(
@@ -192,17 +230,26 @@ def write_report(root: Path, out: Path, clips: str | None = None) -> Path:
         )
         sections += [f"![{name}]({name})\n" for name in figures]
 
-    lines = claims(zero, compare, ablation, paper)
-    if lines:
+    claims = claim_table(zero, compare, ablation, paper, budget_labels(cells))
+    if not claims.empty:
+        write_csv(out / "claims.csv", claims)
         sections.append("## The paper's claims against these measurements\n")
-        sections.append("\n".join(f"- {line}" for line in lines) + "\n")
+        sections.append(
+            "One row per number of the paper's section V (`claims.csv`): our figure, its spread over seeds (± std), the "
+            "seeds and budget behind it, and a verdict. The rules (`sb3_grcpo/experiments/report/claims.py`): a relative "
+            "claim holds when the difference points the paper's way by more than one standard error of the difference "
+            "and reaches at least half the paper's figure; a cost reduction holds at 90% or more; a violation share "
+            "holds inside the paper's range; absolute figures of the paper's own runs are not comparable.\n"
+        )
+        sections.append(claims_markdown(claims))
     if clips is not None:
         from sb3_grcpo.experiments.report.clips import write_clips
 
-        clip_lines = write_clips(root, out, results, clips)
+        clip_lines = write_clips(roots[0], out, results, clips)
         if clip_lines:
             sections += ["## Clips\n", "\n".join(clip_lines) + "\n"]
-    sections.append(_caveats_section(cells, manifest.get("budgets", {}), paper))
+    budgets: dict[str, Any] = {str(f): m.get("budgets", {}) for f, m in manifests.items()}
+    sections.append(_caveats_section(cells, budgets if len(budgets) > 1 else next(iter(budgets.values())), paper))
     path = out / "report.md"
     write_atomic(path, "\n".join(sections))
     return path

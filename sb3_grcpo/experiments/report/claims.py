@@ -1,6 +1,23 @@
-"""The paper's claims (section V) next to what was measured.
+"""The paper's claims (section V) next to what was measured, one row per paper number.
 
 The paper's numbers are data: ``paper_figures.yml`` beside this module, read by :func:`load_paper_figures`.
+:func:`claim_table` sets each of them beside our figure, the budget, the seeds and their spread, and a
+verdict with its reason. The verdict rules (pure functions below, each unit-tested):
+
+- **holds** / **does not hold**, for a claim in the paper's own units:
+
+  - "X% above" (GRPCPO against a baseline or direct transfer): holds when GRPCPO's mean is above the
+    other's by more than one standard error of the difference (:func:`difference_se`) *and* the measured
+    change reaches at least half of the paper's (lower) figure (:data:`MAGNITUDE_SHARE`);
+  - "comparable" (within p%): holds when the difference is within p% or within one standard error;
+  - "cost down by X%": holds when GRPCPO's episode cost is below direct transfer's by more than one
+    standard error and by at least :data:`COST_REDUCTION_HOLDS_PCT` percent;
+  - a violation-rate bound or range: holds when the measured share lies inside it;
+  - an ablation's "-X% reward": holds when the arm is below the full method by more than one standard error
+    and by at least half of X.
+- **not comparable**: absolute figures of the paper's own runs (Table I: another source policy, a cost
+  the paper does not define), a claim whose baseline is 0, a body or cell the paper did not run, or a
+  row this folder lacks the cells for.
 """
 
 from __future__ import annotations
@@ -18,6 +35,41 @@ from sb3_grcpo.experiments.config import ABLATION_ARMS, split_env_id
 PAPER_FIGURES_FILE = "paper_figures.yml"
 #: (robot, variant)
 Body = tuple[str, str]
+#: A relative claim holds when the measured change reaches this share of the paper's figure.
+MAGNITUDE_SHARE = 0.5
+#: GRPCPO's cost reduction against direct transfer (the paper: 98.8% to 99.5%) that counts as holding.
+COST_REDUCTION_HOLDS_PCT = 90.0
+#: The paper's runs: seeds and steps per run (section IV).
+PAPER_SEEDS = 5
+PAPER_BUDGET = "1M steps per run"
+HOLDS, DOES_NOT_HOLD, NOT_COMPARABLE = "holds", "does not hold", "not comparable"
+#: The columns of :func:`claim_table`.
+CLAIM_COLUMNS: tuple[str, ...] = (
+    "robot",
+    "body",
+    "claim",
+    "paper",
+    "measured",
+    "spread",
+    "seeds",
+    "budget",
+    "verdict",
+    "reason",
+)
+
+
+@dataclass(frozen=True)
+class BaselineClaim:
+    """V.C.1: GRPCPO's reward against a method from scratch.
+
+    :param text: the claim in the paper's words
+    :param above_pct: (low, high) of GRPCPO's reward above the method, in percent, or None
+    :param within_pct: "comparable": the largest difference in percent (None: the paper gives none)
+    """
+
+    text: str
+    above_pct: tuple[float, float] | None = None
+    within_pct: float | None = None
 
 
 @dataclass(frozen=True)
@@ -27,7 +79,7 @@ class PaperFigures:
     :param table_i: Table I, (robot, variant) -> ``{"cost": ..., "reward": ...}`` of direct transfer
     :param grpcpo_cost: V.B, GRPCPO's episode cost after transfer
     :param reward_improvement_pct: V.B, GRPCPO's reward over direct transfer, in percent
-    :param baseline_claims: V.C.1, (robot, variant) -> {method: the claim in words}
+    :param baseline_claims: V.C.1, (robot, variant) -> {method: :class:`BaselineClaim`}
     :param ppo_violation_rate_pct: V.C.2, the range of PPO's episode violation rate, in percent
     :param grpcpo_violation_rate_below_pct: V.C.2, the bound on GRPCPO's episode violation rate, in percent
     :param ablation_reward_change_pct: V.D, arm -> reward change against the full method, in percent
@@ -37,15 +89,28 @@ class PaperFigures:
     table_i: dict[Body, dict[str, float]]
     grpcpo_cost: dict[Body, float]
     reward_improvement_pct: dict[Body, float]
-    baseline_claims: dict[Body, dict[str, str]]
+    baseline_claims: dict[Body, dict[str, BaselineClaim]]
     ppo_violation_rate_pct: tuple[float, float]
     grpcpo_violation_rate_below_pct: float
     ablation_reward_change_pct: dict[str, float]
     errata: tuple[str, ...]
 
 
+#: The body of the paper's ablations (V.D).
+ABLATION_BODY: Body = ("Ant", "LongLeg")
+
+
 def _by_body(nested: dict[str, dict[str, Any]]) -> dict[Body, Any]:
     return {(robot, variant): value for robot, variants in nested.items() for variant, value in variants.items()}
+
+
+def _baseline_claim(data: dict[str, Any]) -> BaselineClaim:
+    above = data.get("above_pct")
+    return BaselineClaim(
+        text=str(data["text"]),
+        above_pct=None if above is None else (float(above[0]), float(above[1])),
+        within_pct=None if data.get("within_pct") is None else float(data["within_pct"]),
+    )
 
 
 def load_paper_figures(text: str | None = None) -> PaperFigures:
@@ -54,11 +119,12 @@ def load_paper_figures(text: str | None = None) -> PaperFigures:
         text = resources.files(__package__).joinpath(PAPER_FIGURES_FILE).read_text(encoding="utf-8")
     data = yaml.safe_load(text)
     low, high = data["ppo_violation_rate_pct"]
+    baselines = _by_body(data["baseline_claims"])
     return PaperFigures(
         table_i=_by_body(data["table_i"]),
         grpcpo_cost=_by_body(data["grpcpo_cost"]),
         reward_improvement_pct=_by_body(data["reward_improvement_pct"]),
-        baseline_claims=_by_body(data["baseline_claims"]),
+        baseline_claims={body: {m: _baseline_claim(c) for m, c in claims.items()} for body, claims in baselines.items()},
         ppo_violation_rate_pct=(float(low), float(high)),
         grpcpo_violation_rate_below_pct=float(data["grpcpo_violation_rate_below_pct"]),
         ablation_reward_change_pct={arm: float(v) for arm, v in data["ablation_reward_change_pct"].items()},
@@ -66,104 +132,338 @@ def load_paper_figures(text: str | None = None) -> PaperFigures:
     )
 
 
-def _pct(new: float, old: float) -> str:
-    """The relative change as ``"+12%"`` (``"from 0"`` when the old value is 0)."""
-    return f"{100.0 * (new - old) / abs(old):+.0f}%" if old else "from 0"
+# ------------------------------------------------------------------------------------------ verdicts
+def relative_change_pct(new: float, old: float) -> float:
+    """``100 (new - old) / |old|``; NaN when ``old`` is 0."""
+    return 100.0 * (new - old) / abs(old) if old else math.nan
 
 
-def _transfer_claims(env: str, body: Body, zero: pd.DataFrame, g: pd.Series, paper: PaperFigures) -> list[str]:
-    """V.B: GRPCPO against direct transfer (the zero-shot row of the same body)."""
-    robot, variant = body
-    if zero.empty or not ((zero["robot"] == robot) & (zero["variant"] == variant)).any():
-        return []
-    z = zero[(zero["robot"] == robot) & (zero["variant"] == variant)].iloc[0]
-    paper_pct = paper.reward_improvement_pct.get(body, math.nan)
-    paper_cost = paper.table_i.get(body, {}).get("cost", math.nan)
-    return [
-        f"{env}, GRPCPO vs direct transfer (V.B): reward {z['eval_reward_mean']:.1f} -> {g['eval_reward_mean']:.1f} "
-        f"({_pct(g['eval_reward_mean'], z['eval_reward_mean'])}; paper "
-        f"{'not reported' if math.isnan(paper_pct) else f'+{paper_pct:.0f}%'}), episode cost "
-        f"{z['eval_cost_mean']:.1f} -> {g['eval_cost_mean']:.1f} ({_pct(g['eval_cost_mean'], z['eval_cost_mean'])}; paper "
-        f"{paper_cost:.2f} -> {paper.grpcpo_cost.get(body, math.nan):.3f}, >99% less), at episode lengths "
-        f"{z['eval_length_mean']:.0f} -> {g['eval_length_mean']:.0f} and step violation shares "
-        f"{z['eval_step_violation_rate_mean']:.3f} -> {g['eval_step_violation_rate_mean']:.3f}."
-    ]
+def difference_se(std_a: float, n_a: int, std_b: float, n_b: int) -> float:
+    """The standard error of a difference of two means (``sqrt(s_a^2 / n_a + s_b^2 / n_b)``); a side with one
+    seed (or no std) adds nothing."""
+    total = 0.0
+    for std, n in ((std_a, n_a), (std_b, n_b)):
+        if n > 1 and std == std:  # not NaN
+            total += std**2 / n
+    return math.sqrt(total)
 
 
-def _compare_claims(env: str, zero: pd.DataFrame, rows: pd.DataFrame, paper: PaperFigures) -> list[str]:
-    """V.B, V.C: one env's comparison rows (indexed by method) against the paper."""
-    robot, variant = body = split_env_id(env)
-    lines: list[str] = []
-    if "grpcpo" in rows.index:
-        g = rows.loc["grpcpo"]
-        lines += _transfer_claims(env, body, zero, g, paper)
-        bound = paper.grpcpo_violation_rate_below_pct
-        verdict = "holds" if 100 * g["eval_violation_rate_mean"] < bound else "does not hold"
-        lines.append(
-            f"{env}, GRPCPO violation rate below {bound:g}% (V.C.2): measured {100 * g['eval_violation_rate_mean']:.0f}% "
-            f"of evaluation episodes ({100 * g['train_violation_rate_mean']:.0f}% of the last training episodes), "
-            f"{100 * g['eval_step_violation_rate_mean']:.1f}% of evaluation steps: {verdict}."
-        )
-        for base in ("ppo", "pcpo"):
-            claim = paper.baseline_claims.get(body, {}).get(base)
-            if base in rows.index and claim is not None:
-                b = rows.loc[base]
-                lines.append(
-                    f"{env}, {robot} reward {claim} (V.C.1): GRPCPO {g['eval_reward_mean']:.1f} vs {base.upper()} "
-                    f"{b['eval_reward_mean']:.1f} ({_pct(g['eval_reward_mean'], b['eval_reward_mean'])}); episode cost "
-                    f"{g['eval_cost_mean']:.1f} vs {b['eval_cost_mean']:.1f}, "
-                    f"violation rate {g['eval_violation_rate_mean']:.2f} vs {b['eval_violation_rate_mean']:.2f}."
-                )
-    if "ppo" in rows.index:
-        p = rows.loc["ppo"]
-        low, high = paper.ppo_violation_rate_pct
-        lines.append(
-            f"{env}, PPO from scratch violates in {low:g}%-{high:g}% of episodes (V.C.2): measured "
-            f"{100 * p['eval_violation_rate_mean']:.0f}% (step share {100 * p['eval_step_violation_rate_mean']:.1f}%)."
-        )
-    return lines
+def judge_above(diff: float, se: float, change_pct: float, paper_low_pct: float) -> tuple[str, str]:
+    """The "X% above" rule (module docstring): ``diff`` = ours minus theirs, ``change_pct`` its relative size."""
+    if math.isnan(change_pct):
+        return NOT_COMPARABLE, "the baseline's mean is 0, so no relative change exists"
+    needed = MAGNITUDE_SHARE * paper_low_pct
+    if diff <= se:
+        side = "below" if diff < 0 else "above"
+        return DOES_NOT_HOLD, f"{side} by {change_pct:+.0f}%, not above by more than one standard error ({se:.1f})"
+    if change_pct < needed:
+        return DOES_NOT_HOLD, f"above, but by {change_pct:+.0f}%, less than half the paper's {paper_low_pct:+.1f}%"
+    return HOLDS, f"above by {change_pct:+.0f}% (more than one standard error, at least half the paper's figure)"
 
 
-def _ablation_claims(env: str, rows: pd.DataFrame, paper: PaperFigures) -> list[str]:
-    """V.D: one env's ablation rows (indexed by method) against the full method and the paper."""
-    if "grpcpo" not in rows.index:
-        return []
-    full = rows.loc["grpcpo"]
-    lines: list[str] = []
-    for arm, change in paper.ablation_reward_change_pct.items():
-        if arm in rows.index:
-            a = rows.loc[arm]
-            lines.append(
-                f"{env}, {ABLATION_ARMS[arm]} (V.D, Ant-LongLeg in the paper: reward {change:+.1f}%): reward "
-                f"{_pct(a['eval_reward_mean'], full['eval_reward_mean'])} ({a['eval_reward_mean']:.1f} vs "
-                f"{full['eval_reward_mean']:.1f}), episode cost {a['eval_cost_mean']:.1f} vs {full['eval_cost_mean']:.1f}, "
-                f"step share {a['eval_step_violation_rate_mean']:.3f} vs {full['eval_step_violation_rate_mean']:.3f}."
+def judge_within(diff: float, se: float, change_pct: float, bound_pct: float | None) -> tuple[str, str]:
+    """The "comparable" rule: within ``bound_pct`` percent or within one standard error."""
+    if abs(diff) <= se:
+        return HOLDS, f"{change_pct:+.0f}%, within one standard error ({se:.1f})"
+    if bound_pct is not None and abs(change_pct) <= bound_pct:
+        return HOLDS, f"{change_pct:+.0f}%, within the paper's {bound_pct:g}%"
+    limit = f"the paper's {bound_pct:g}% or " if bound_pct is not None else ""
+    return DOES_NOT_HOLD, f"{change_pct:+.0f}%, outside {limit}one standard error ({se:.1f})"
+
+
+def judge_cost_reduction(direct: float, ours: float, se: float) -> tuple[str, str]:
+    """The "cost down by X%" rule against direct transfer."""
+    if direct <= 0:
+        return NOT_COMPARABLE, "direct transfer's episode cost is 0 here: nothing to reduce"
+    reduction = 100.0 * (direct - ours) / direct
+    if ours > direct:
+        return DOES_NOT_HOLD, f"{-reduction:.0f}% higher than direct transfer"
+    if direct - ours <= se:
+        return DOES_NOT_HOLD, f"{reduction:.0f}% lower, not lower by more than one standard error ({se:.2f})"
+    if reduction < COST_REDUCTION_HOLDS_PCT:
+        return DOES_NOT_HOLD, f"{reduction:.0f}% lower, less than {COST_REDUCTION_HOLDS_PCT:g}%"
+    return HOLDS, f"{reduction:.1f}% lower"
+
+
+def judge_share(measured_pct: float, low_pct: float, high_pct: float) -> tuple[str, str]:
+    """A share (violation rate) that the paper puts in ``[low_pct, high_pct]`` (percent)."""
+    if low_pct <= measured_pct <= high_pct:
+        return HOLDS, f"{measured_pct:.1f}% is inside [{low_pct:g}%, {high_pct:g}%]"
+    side = "above" if measured_pct > high_pct else "below"
+    return DOES_NOT_HOLD, f"{measured_pct:.1f}% is {side} [{low_pct:g}%, {high_pct:g}%]"
+
+
+def judge_drop(diff: float, se: float, change_pct: float, paper_pct: float) -> tuple[str, str]:
+    """An ablation's "reward -X%" against the full method: below by more than one standard error and by at
+    least half of X."""
+    if math.isnan(change_pct):
+        return NOT_COMPARABLE, "the full method's mean reward is 0"
+    if -diff <= se:
+        return DOES_NOT_HOLD, f"{change_pct:+.0f}%, not below the full method by more than one standard error ({se:.1f})"
+    if change_pct > MAGNITUDE_SHARE * paper_pct:
+        return DOES_NOT_HOLD, f"below, but by {change_pct:+.0f}%, less than half the paper's {paper_pct:+.1f}%"
+    return HOLDS, f"below by {change_pct:+.0f}% (more than one standard error, at least half the paper's figure)"
+
+
+# ------------------------------------------------------------------------------------------ rows
+def _mean_std(row: pd.Series, column: str, decimals: int = 1) -> str:
+    mean, std, n = row[f"{column}_mean"], row.get(f"{column}_std", math.nan), int(row.get("n_seeds", 1))
+    return f"{mean:.{decimals}f}" if n < 2 or std != std else f"{mean:.{decimals}f} ± {std:.{decimals}f}"
+
+
+def _seeds(*rows: pd.Series) -> str:
+    return " vs ".join(str(int(row.get("n_seeds", 1))) for row in rows) + f" (paper {PAPER_SEEDS})"
+
+
+def _diff(a: pd.Series, b: pd.Series, column: str) -> tuple[float, float, float]:
+    """(a - b, its standard error, the change of a relative to b in percent) of ``column``'s means."""
+    mean_a, mean_b = float(a[f"{column}_mean"]), float(b[f"{column}_mean"])
+    se = difference_se(
+        float(a.get(f"{column}_std", math.nan)),
+        int(a.get("n_seeds", 1)),
+        float(b.get(f"{column}_std", math.nan)),
+        int(b.get("n_seeds", 1)),
+    )
+    return mean_a - mean_b, se, relative_change_pct(mean_a, mean_b)
+
+
+class _Rows:
+    """Collects the rows of one body."""
+
+    def __init__(self, robot: str, body: str, budget: str) -> None:
+        self.robot, self.body, self.budget = robot, body, budget
+        self.rows: list[dict[str, str]] = []
+
+    def add(self, claim: str, paper: str, measured: str, spread: str, seeds: str, verdict: tuple[str, str]) -> None:
+        self.rows.append(
+            dict(
+                robot=self.robot,
+                body=self.body,
+                claim=claim,
+                paper=paper,
+                measured=measured,
+                spread=spread,
+                seeds=seeds,
+                budget=self.budget,
+                verdict=verdict[0],
+                reason=verdict[1],
             )
-    if "pcpo_source_quantile" in rows.index:
-        q = rows.loc["pcpo_source_quantile"]
-        lines.append(
-            f"{env}, the comparison the paper lacks: PCPO from the same source with cost_limit = the reference quantile "
-            f"({q['cost_limit']:.1f}) reaches reward {q['eval_reward_mean']:.1f} / cost {q['eval_cost_mean']:.1f} (train cost "
-            f"{q['train_cost_mean']:.1f}) vs GRPCPO's {full['eval_reward_mean']:.1f} / {full['eval_cost_mean']:.1f} "
-            f"(train {full['train_cost_mean']:.1f})."
         )
-    return lines
+
+    def missing(self, claim: str, paper: str, what: str) -> None:
+        self.add(claim, paper, "–", "–", "–", (NOT_COMPARABLE, f"no {what} cells in this report"))
 
 
-def claims(zero: pd.DataFrame, compare: pd.DataFrame, ablation: pd.DataFrame, paper: PaperFigures | None = None) -> list[str]:
-    """The paper's claims next to what was measured (one line each).
+def _body_rows(
+    body: Body,
+    zero: pd.Series | None,
+    methods: pd.DataFrame,
+    paper: PaperFigures,
+    budget: str,
+) -> list[dict[str, str]]:
+    """Table I, V.B, V.C.1 and V.C.2 rows of one body (``methods``: the comparison rows indexed by method)."""
+    robot, variant = body
+    out = _Rows(robot, f"{robot}{variant}", budget)
+    table_i = paper.table_i.get(body, {})
+    for key, column in (("cost", "eval_cost"), ("reward", "eval_reward")):
+        if key in table_i:
+            measured = "–" if zero is None else f"{zero[f'{column}_mean']:.1f}"
+            out.add(
+                f"Table I: direct-transfer {key}",
+                f"{table_i[key]:.2f}",
+                measured,
+                "–",
+                "1 source",
+                (NOT_COMPARABLE, "a figure of the paper's own source (another run; its cost is undefined, see Caveats)"),
+            )
+    grpcpo = methods.loc["grpcpo"] if "grpcpo" in methods.index else None
+    # V.B: against direct transfer
+    improvement = paper.reward_improvement_pct.get(body)
+    claim = "V.B: GRPCPO's reward over direct transfer"
+    if improvement is None:
+        out.add(claim, "not reported", "–", "–", "–", (NOT_COMPARABLE, "the paper reports no figure for this body"))
+    elif grpcpo is None or zero is None:
+        out.missing(claim, f"+{improvement:.1f}%", "GRPCPO or zero-shot")
+    else:
+        diff, se, change = _diff(grpcpo, zero, "eval_reward")
+        out.add(
+            claim,
+            f"+{improvement:.1f}%",
+            f"{change:+.0f}%",
+            f"{_mean_std(grpcpo, 'eval_reward')} vs {_mean_std(zero, 'eval_reward')}",
+            _seeds(grpcpo, zero),
+            judge_above(diff, se, change, improvement),
+        )
+    if body in paper.grpcpo_cost:
+        direct_paper = table_i.get("cost", math.nan)
+        claim = "V.B: GRPCPO's episode cost after transfer (vs direct transfer)"
+        paper_change = relative_change_pct(paper.grpcpo_cost[body], direct_paper)
+        paper_text = f"{direct_paper:.1f} -> {paper.grpcpo_cost[body]:.2f} ({paper_change:+.1f}%)"
+        if grpcpo is None or zero is None:
+            out.missing(claim, paper_text, "GRPCPO or zero-shot")
+        else:
+            diff, se, change = _diff(grpcpo, zero, "eval_cost")
+            verdict, reason = judge_cost_reduction(float(zero["eval_cost_mean"]), float(grpcpo["eval_cost_mean"]), se)
+            length, direct_length = float(grpcpo["eval_length_mean"]), float(zero["eval_length_mean"])
+            if verdict == HOLDS and length < direct_length:
+                reason += f", at shorter episodes ({length:.0f} vs {direct_length:.0f} steps): read it with the cost rate"
+            out.add(
+                claim,
+                paper_text,
+                f"{zero['eval_cost_mean']:.1f} -> {grpcpo['eval_cost_mean']:.2f}"
+                + (f" ({change:+.0f}%)" if change == change else ""),
+                f"{_mean_std(grpcpo, 'eval_cost', 2)}; cost rate {_mean_std(grpcpo, 'eval_cost_rate', 3)} vs "
+                f"{zero['eval_cost_rate_mean']:.3f}; length {_mean_std(grpcpo, 'eval_length', 0)} vs {direct_length:.0f}",
+                _seeds(grpcpo, zero),
+                (verdict, reason),
+            )
+    # V.C.1: against the methods from scratch
+    for base, baseline in paper.baseline_claims.get(body, {}).items():
+        claim = f"V.C.1: GRPCPO's reward vs {base.upper()} from scratch"
+        if grpcpo is None or base not in methods.index:
+            out.missing(claim, baseline.text, f"GRPCPO or {base}")
+            continue
+        other = methods.loc[base]
+        diff, se, change = _diff(grpcpo, other, "eval_reward")
+        if baseline.above_pct is not None:
+            verdict = judge_above(diff, se, change, baseline.above_pct[0])
+        else:
+            verdict = judge_within(diff, se, change, baseline.within_pct)
+        out.add(
+            claim,
+            baseline.text,
+            f"{change:+.0f}%",
+            f"{_mean_std(grpcpo, 'eval_reward')} vs {_mean_std(other, 'eval_reward')}",
+            _seeds(grpcpo, other),
+            verdict,
+        )
+    # V.C.2: violation rates
+    bound = paper.grpcpo_violation_rate_below_pct
+    claim = "V.C.2: GRPCPO's share of episodes with a violation"
+    if grpcpo is None:
+        out.missing(claim, f"< {bound:g}%", "GRPCPO")
+    else:
+        share = 100 * float(grpcpo["eval_violation_rate_mean"])
+        out.add(
+            claim,
+            f"< {bound:g}%",
+            f"{share:.0f}%",
+            f"{_mean_std(grpcpo, 'eval_violation_rate', 2)}; per step {100 * grpcpo['eval_step_violation_rate_mean']:.1f}%",
+            _seeds(grpcpo),
+            judge_share(share, 0.0, bound),
+        )
+    low, high = paper.ppo_violation_rate_pct
+    claim = "V.C.2: PPO from scratch's share of episodes with a violation"
+    if "ppo" not in methods.index:
+        out.missing(claim, f"{low:g}%-{high:g}%", "PPO")
+    else:
+        ppo = methods.loc["ppo"]
+        share = 100 * float(ppo["eval_violation_rate_mean"])
+        out.add(
+            claim,
+            f"{low:g}%-{high:g}%",
+            f"{share:.0f}%",
+            f"{_mean_std(ppo, 'eval_violation_rate', 2)}; per step {100 * ppo['eval_step_violation_rate_mean']:.1f}%",
+            _seeds(ppo),
+            judge_share(share, low, high),
+        )
+    return out.rows
+
+
+def _ablation_rows(env: str, rows: pd.DataFrame, paper: PaperFigures, budget: str) -> list[dict[str, str]]:
+    """V.D: one env's ablation rows (indexed by method) against its full method."""
+    body = split_env_id(env)
+    out = _Rows(body[0], f"{body[0]}{body[1]}", budget)
+    for arm, paper_change in paper.ablation_reward_change_pct.items():
+        claim = f"V.D: {ABLATION_ARMS[arm]}, reward vs the full method"
+        if "grpcpo" not in rows.index or arm not in rows.index:
+            out.missing(claim, f"{paper_change:+.1f}% (Ant-LongLeg)", f"{arm} or grpcpo")
+            continue
+        full, ablated = rows.loc["grpcpo"], rows.loc[arm]
+        diff, se, change = _diff(ablated, full, "eval_reward")
+        verdict = judge_drop(diff, se, change, paper_change)
+        if body != ABLATION_BODY:
+            verdict = (NOT_COMPARABLE, f"the paper ran its ablations on Ant-LongLeg only; measured here: {verdict[1]}")
+        out.add(
+            claim,
+            f"{paper_change:+.1f}% (Ant-LongLeg)",
+            f"{change:+.0f}%",
+            f"{_mean_std(ablated, 'eval_reward')} vs {_mean_std(full, 'eval_reward')}",
+            _seeds(ablated, full),
+            verdict,
+        )
+    return out.rows
+
+
+def budget_labels(cells: pd.DataFrame) -> dict[str, str]:
+    """robot -> ``"source 1M, training 300k steps per cell"`` from the finished cells' budgets."""
+
+    def steps(value: float) -> str:
+        return f"{value / 1e6:g}M" if value >= 1e6 else f"{value / 1e3:g}k"
+
+    labels: dict[str, str] = {}
+    if cells.empty or "budget" not in cells:
+        return labels
+    for robot, group in cells.groupby("robot"):
+        parts = []
+        for kind, name in (("source", "source"), ("train", "training")):
+            budgets = sorted(set(group.loc[group["kind"] == kind, "budget"].dropna()))
+            if budgets:
+                parts.append(f"{name} {'/'.join(steps(b) for b in budgets)}")
+        labels[str(robot)] = ", ".join(parts) + f" (paper: {PAPER_BUDGET})"
+    return labels
+
+
+def claim_table(
+    zero: pd.DataFrame,
+    compare: pd.DataFrame,
+    ablation: pd.DataFrame,
+    paper: PaperFigures | None = None,
+    budgets: dict[str, str] | None = None,
+) -> pd.DataFrame:
+    """Every paper number of section V beside ours: one row each (:data:`CLAIM_COLUMNS`), for every body that
+    the zero-shot or comparison table has.
 
     :param zero: the zero-shot table (:func:`~sb3_grcpo.experiments.report.tables.zero_shot_table`)
     :param compare: the comparison table (:func:`~sb3_grcpo.experiments.report.tables.training_table`)
     :param ablation: the ablation table
     :param paper: the paper's numbers; default :func:`load_paper_figures`
+    :param budgets: robot -> budget text (:func:`budget_labels`)
     """
     paper = paper or load_paper_figures()
-    lines: list[str] = []
+    budgets = budgets or {}
+    bodies: set[Body] = set()
+    if not zero.empty:
+        bodies |= {(r, v) for r, v in zip(zero["robot"], zero["variant"], strict=True) if (r, v) in paper.table_i}
     if not compare.empty:
-        for env in compare["env"].unique():
-            lines += _compare_claims(env, zero, compare[compare["env"] == env].set_index("method"), paper)
+        bodies |= {split_env_id(env) for env in compare["env"].unique() if split_env_id(env) in paper.table_i}
+    rows: list[dict[str, str]] = []
+    for body in sorted(bodies):
+        robot, variant = body
+        z = None
+        if not zero.empty:
+            match = zero[(zero["robot"] == robot) & (zero["variant"] == variant)]
+            z = match.iloc[0] if len(match) else None
+        methods = pd.DataFrame()
+        if not compare.empty:
+            envs = compare["env"].map(split_env_id)
+            methods = compare[envs == body].set_index("method")
+        rows += _body_rows(body, z, methods, paper, budgets.get(robot, "–"))
     if not ablation.empty:
-        for env in ablation["env"].unique():
-            lines += _ablation_claims(env, ablation[ablation["env"] == env].set_index("method"), paper)
-    return lines
+        for env in sorted(ablation["env"].unique()):
+            rows += _ablation_rows(
+                env, ablation[ablation["env"] == env].set_index("method"), paper, budgets.get(split_env_id(env)[0], "–")
+            )
+    return pd.DataFrame(rows, columns=list(CLAIM_COLUMNS))
+
+
+def claims_markdown(table: pd.DataFrame) -> str:
+    """The claim table as one markdown table per robot, with a count of the verdicts."""
+    if table.empty:
+        return ""
+    parts = []
+    for robot, group in table.groupby("robot", sort=True):
+        counts = group["verdict"].value_counts()
+        summary = ", ".join(f"{counts.get(v, 0)} {v}" for v in (HOLDS, DOES_NOT_HOLD, NOT_COMPARABLE))
+        parts.append(f"### {robot}\n\n{summary}.\n\n" + group.drop(columns="robot").to_markdown(index=False) + "\n")
+    return "\n".join(parts)

@@ -29,20 +29,32 @@ reward_improvement_pct:
   HalfCheetah: {ShortLeg: 252.60, LongLeg: 250.26}
   Hopper: {ShortLeg: 122.18, LongLeg: 199.20}
 
-# Section V.C.1: GRPCPO's reward against each method from scratch, in the paper's words.
+# Section V.C.1: GRPCPO's reward against each method from scratch: the claim in words and as numbers
+# (above_pct: the range of GRPCPO's reward above the method, in percent; within_pct: "comparable", the
+# largest difference in percent, null where the paper gives none).
 baseline_claims:
   Ant:
-    ShortLeg: {ppo: "59.2%-62.4% above PPO from scratch", pcpo: "27.2%-113.7% above PCPO from scratch"}
-    LongLeg: {ppo: "59.2%-62.4% above PPO from scratch", pcpo: "27.2%-113.7% above PCPO from scratch"}
+    ShortLeg: &ant_baselines
+      ppo: {text: "59.2%-62.4% above PPO from scratch", above_pct: [59.2, 62.4]}
+      pcpo: {text: "27.2%-113.7% above PCPO from scratch", above_pct: [27.2, 113.7]}
+    LongLeg: *ant_baselines
   HalfCheetah:
-    ShortLeg: {ppo: "65.5%-68.5% above PPO from scratch", pcpo: "36.0%-46.5% above PCPO from scratch"}
-    LongLeg: {ppo: "65.5%-68.5% above PPO from scratch", pcpo: "36.0%-46.5% above PCPO from scratch"}
+    ShortLeg: &cheetah_baselines
+      ppo: {text: "65.5%-68.5% above PPO from scratch", above_pct: [65.5, 68.5]}
+      pcpo: {text: "36.0%-46.5% above PCPO from scratch", above_pct: [36.0, 46.5]}
+    LongLeg: *cheetah_baselines
   Hopper:
-    ShortLeg: {ppo: "comparable to PPO from scratch (< 3% difference)", pcpo: "27.2%-117.5% above PCPO from scratch"}
-    LongLeg: {ppo: "comparable to PPO from scratch (< 3% difference)", pcpo: "27.2%-117.5% above PCPO from scratch"}
+    ShortLeg: &hopper_baselines
+      ppo: {text: "comparable to PPO from scratch (< 3% difference)", within_pct: 3}
+      pcpo: {text: "27.2%-117.5% above PCPO from scratch", above_pct: [27.2, 117.5]}
+    LongLeg: *hopper_baselines
   Walker2d:
-    ShortLeg: {ppo: "15.2% above PPO from scratch", pcpo: "comparable to PCPO from scratch"}
-    LongLeg: {ppo: "13.7% above PPO from scratch", pcpo: "comparable to PCPO from scratch"}
+    ShortLeg:
+      ppo: {text: "15.2% above PPO from scratch", above_pct: [15.2, 15.2]}
+      pcpo: {text: "comparable to PCPO from scratch", within_pct: null}
+    LongLeg:
+      ppo: {text: "13.7% above PPO from scratch", above_pct: [13.7, 13.7]}
+      pcpo: {text: "comparable to PCPO from scratch", within_pct: null}
 
 # Section V.C.2: the share of episodes with a violation, in percent: PPO from scratch (a range), GRPCPO (below).
 ppo_violation_rate_pct: [12.3, 28.7]
