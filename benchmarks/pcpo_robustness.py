@@ -12,7 +12,8 @@ deterministic return below ``--collapse-share`` (default 0.5) times the arm's me
         --arm episode='{"cost_measure": "episode"}' --arm rate='{"cost_measure": "rate"}' \\
         --out-dir runs/robustness --results benchmarks/results/robustness
 
-Prints the table; writes ``robustness.csv``, ``robustness.md`` and ``diagnosis.csv`` under ``--results``.
+Prints the table; writes ``robustness.csv``, ``robustness.md``, ``diagnosis.csv`` and ``curves.png`` (each run's
+training return, episode length, cost rate and projection share) under ``--results``.
 """
 
 from __future__ import annotations
@@ -105,6 +106,43 @@ def diagnose(out_dir: Path, results: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+#: The training curves of :func:`plot_runs`: (progress.csv key, panel title).
+CURVES = (
+    ("rollout/ep_rew_mean", "training return"),
+    ("rollout/ep_len_mean", "training episode length"),
+    ("train/cost_rate", "rollout cost rate (per step)"),
+    ("train/projection_active", "projection active (share of the last 10 updates)"),
+)
+
+
+def plot_runs(out_dir: Path, results: pd.DataFrame, path: Path) -> None:
+    """One column per arm, one row per curve of :data:`CURVES`; each seed a line, collapsed seeds dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = list(dict.fromkeys(results["arm"]))
+    fig, axes = plt.subplots(len(CURVES), len(arms), figsize=(4 * len(arms), 2.4 * len(CURVES)), squeeze=False)
+    for column, arm in enumerate(arms):
+        for record in results[results["arm"] == arm].itertuples():
+            progress = pd.read_csv(out_dir / arm / f"seed{record.seed}" / "progress.csv")
+            for row, (key, title) in enumerate(CURVES):
+                ax = axes[row][column]
+                if key in progress:
+                    values = (
+                        progress[key].rolling(10, min_periods=1).mean() if key == "train/projection_active" else progress[key]
+                    )
+                    frame = pd.DataFrame({"x": progress["time/total_timesteps"], "y": values}).dropna()
+                    ax.plot(frame["x"], frame["y"], ls="--" if record.collapsed else "-", lw=1.2, label=f"seed {record.seed}")
+                ax.set_title(f"{arm}: {title}", fontsize=8)
+                ax.tick_params(labelsize=7)
+        axes[0][column].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def summarise(results: pd.DataFrame, collapse_share: float) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Mark collapsed seeds and aggregate per arm."""
     medians = results.groupby("arm")["mean_reward"].transform("median")
@@ -154,6 +192,7 @@ def main() -> None:
     table.to_csv(results_dir / "robustness.csv", index=False)
     (results_dir / "robustness.md").write_text(table.to_markdown(index=False, floatfmt=".4g") + "\n")
     diagnose(Path(args.out_dir), results).to_csv(results_dir / "diagnosis.csv", index=False)
+    plot_runs(Path(args.out_dir), results, results_dir / "curves.png")
     print(table.to_markdown(index=False, floatfmt=".4g"))
     print(results[["arm", "seed", "mean_reward", "mean_cost", "cost_rate", "mean_length", "collapsed"]].to_string(index=False))
 

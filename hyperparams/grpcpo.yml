@@ -10,8 +10,9 @@
 # before the model is built and records the concrete paths in the run's config.yml. Override with
 # --hyperparams source:"'path/to/run_folder_or.zip'".
 #
-# The cost measure: `cost_measure: 'rate'` in an entry fits h_psi on the reference episodes' cost rates
-# (cost / length) and constrains the mean cost per step instead of the mean episode cost.
+# The cost measure: by default h_psi is fitted on the reference episodes' cost rates (cost / length) and
+# the mean cost per step is constrained; `cost_measure: 'episode'` in an entry fits it on the episode
+# costs and constrains the mean episode cost instead (the paper's form).
 #
 #   python -m rl_zoo3.train --algo ppo --env HopperTilt-v4
 #   python -m rl_zoo3.train --algo grpcpo --env HopperShortLeg-v4

@@ -2,8 +2,10 @@
 # [256, 256] networks, value lr 1e-3) with the package's PCPO defaults: cost limit 25 tilted steps per
 # episode, KL projection, trust region 0.01, 2048 steps per update.
 #
-# The cost measure: `cost_measure: 'rate'` in an entry constrains the mean cost per step instead of the
-# mean episode cost (the limit: `cost_rate_limit`, or `cost_limit` over the env's horizon, `cost_horizon`).
+# The cost measure: PCPO constrains the mean cost per step by default (the limit: `cost_rate_limit`, or
+# `cost_limit` over the env's horizon, `cost_horizon`: 25 per 1000-step episode is 0.025 per step);
+# `cost_measure: 'episode'` in an entry constrains the mean episode cost instead (the paper's form, which a
+# policy can meet by falling sooner).
 #
 #   python -m rl_zoo3.train --algo pcpo --env HopperShortLeg-v4
 #

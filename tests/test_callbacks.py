@@ -80,7 +80,7 @@ def test_collects_exactly_the_known_episodes():
 def test_phase1_leaves_the_model_as_sb3_expects_and_runs_once():
     env = _make_env(n_envs=2)
     model = _ppo(env)
-    callback = ReferenceCostCallback(6, leg_scale=1.0)
+    callback = ReferenceCostCallback(6, leg_scale=1.0, cost_measure="episode")  # the paper's statistics
     _start_phase1(model, callback)
     result = callback.result
     assert isinstance(result, Phase1Result)
@@ -290,7 +290,9 @@ def test_discounted_cost_returns():
 
 def test_run_reference_phase_standalone():
     env = _make_env()
-    result = run_reference_phase(_ppo(env).policy, env, n_reference_episodes=6, leg_scale=0.8, fit_kwargs={"max_error": 0.04})
+    result = run_reference_phase(
+        _ppo(env).policy, env, n_reference_episodes=6, leg_scale=0.8, fit_kwargs={"max_error": 0.04}, cost_measure="episode"
+    )
     costs = [_expected(k)[0] for k in range(6)]
     np.testing.assert_array_equal(result.rollouts.episode_costs, costs)
     assert result.fit.converged and result.fit.max_error <= 0.04

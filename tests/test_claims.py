@@ -124,6 +124,7 @@ def test_a_comparable_claim_and_a_cost_met_by_shorter_episodes():
         ]
     )
     table = claim_table(zero, compare, pd.DataFrame()).set_index("claim")
+    assert set(table["method"]) == {"source", "grpcpo", "ppo"}  # no grpcpo_rate cells: no rows of that form
     assert table.loc["V.C.1: GRPCPO's reward vs PPO from scratch", "verdict"] == HOLDS  # -0.5%: comparable
     cost = table.loc["V.B: GRPCPO's episode cost after transfer (vs direct transfer)"]
     assert cost["verdict"] == HOLDS and "shorter episodes (100 vs 500 steps)" in cost["reason"]
@@ -174,7 +175,11 @@ def test_a_report_of_several_folders_takes_each_robot_from_one_folder(tmp_path):
         (folder / "result.json").write_text(json.dumps({"env": cell_id.split("/")[1], "id": f"{root.name}/{cell_id}"}))
 
     old, new = tmp_path / "old", tmp_path / "new"
-    for cell_id in ("source/HopperTilt-v4/ppo/seed0", "source/Walker2dTilt-v4/ppo/seed0", "train/Walker2dLongLeg-v4/pcpo/seed1"):
+    for cell_id in (
+        "source/HopperTilt-v4/ppo/seed0",
+        "source/Walker2dTilt-v4/ppo/seed0",
+        "train/Walker2dLongLeg-v4/pcpo/seed1",
+    ):
         cell(old, cell_id)
     for cell_id in ("source/Walker2dTilt-v4/ppo/seed0", "source/AntTilt-v4/ppo/seed0"):
         cell(new, cell_id)
@@ -186,3 +191,16 @@ def test_a_report_of_several_folders_takes_each_robot_from_one_folder(tmp_path):
         "new/source/Walker2dTilt-v4/ppo/seed0",
         "old/source/HopperTilt-v4/ppo/seed0",
     ]
+
+
+def test_the_rate_form_is_judged_against_pcpo_with_the_same_measure():
+    zero = pd.DataFrame([{"robot": "HalfCheetah", "variant": "LongLeg", **_row(1000.0, cost=100.0, n=1)}])
+    rows = [("ppo", 1000.0), ("pcpo", 3000.0), ("pcpo_rate", 1500.0), ("grpcpo", 1600.0), ("grpcpo_rate", 2000.0)]
+    compare = pd.DataFrame([{"env": "HalfCheetahLongLeg-v4", "method": m, **_row(r)} for m, r in rows])
+    table = claim_table(zero, compare, pd.DataFrame())
+    vs_pcpo = table[table["claim"] == "V.C.1: GRPCPO's reward vs PCPO from scratch"].set_index("method")
+    assert vs_pcpo.loc["grpcpo", "measured"] == "-47%" and vs_pcpo.loc["grpcpo", "verdict"] == DOES_NOT_HOLD
+    assert vs_pcpo.loc["grpcpo_rate", "measured"] == "+33%" and vs_pcpo.loc["grpcpo_rate", "verdict"] == HOLDS
+    assert "vs pcpo_rate 1500.0" in vs_pcpo.loc["grpcpo_rate", "spread"]
+    # every GRPCPO claim once per form: V.B (2), V.C.1 (2), V.C.2 (1)
+    assert (table["method"] == "grpcpo").sum() == (table["method"] == "grpcpo_rate").sum() == 5

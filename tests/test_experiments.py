@@ -49,6 +49,8 @@ def results(tmp_path_factory):
     out = root / "report"
     args = [*TINY, "--results-dir", str(root)]
     assert run_cli("pipeline", "--budget", str(BUDGET), "--source-budget", str(BUDGET), "--out", str(out), *args) == 0
+    # the pipeline runs the package's defaults (the rate measure); the paper's episode form beside them
+    assert run_cli("compare", "--budget", str(BUDGET), "--methods", "pcpo", "grpcpo", *args) == 0
     assert run_cli("ablate", "--budget", str(BUDGET), "--arms", "grpcpo_random_init", "pcpo_source_quantile", *args) == 0
     assert run_cli("report", "--out", str(out), *args) == 0
     return root, out, args
@@ -63,7 +65,7 @@ def test_every_stage_writes_its_cells(results):
         zero = json.loads((root / f"zero-shot/{body}/source/seed0/result.json").read_text())
         assert len(zero["deterministic"]["episode_costs"]) == 2 and len(zero["stochastic"]["episode_costs"]) == 2
     experiment = Experiment(str(root))
-    for method in ("ppo", "pcpo", "grpcpo", "grpcpo_random_init", "pcpo_source_quantile"):
+    for method in ("ppo", "pcpo_rate", "grpcpo_rate", "pcpo", "grpcpo", "grpcpo_random_init", "pcpo_source_quantile"):
         assert is_finished(experiment, train_cell(ENV, method, 0)), method
         assert (root / train_cell(ENV, method, 0) / "model.zip").is_file()
     for name in (
@@ -133,7 +135,8 @@ def test_report_tables_match_their_csv(results):
 
     lines = [line for line in markdown if line.startswith("| HopperLongLeg")]
     header = split(markdown[0])
-    assert len(lines) == len(table) == 3
+    assert len(lines) == len(table) == 5  # ppo, pcpo, pcpo_rate, grpcpo, grpcpo_rate
+    assert table["method"].tolist() == ["ppo", "pcpo", "pcpo_rate", "grpcpo", "grpcpo_rate"]
     for line, (_, row) in zip(lines, table.iterrows(), strict=True):
         values = dict(zip(header, split(line), strict=True))
         assert values["method"] == row["method"]

@@ -126,7 +126,8 @@ def bandit_source(tmp_path):
     return tmp_path / "bandit_source.zip"
 
 
-def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
+@pytest.mark.parametrize("cost_measure", ["rate", "episode"])
+def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path, cost_measure):
     path = bandit_source(tmp_path)
     model = GRPCPO.load_source(
         path,
@@ -134,6 +135,7 @@ def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
         delta_target=0.2,
         delta_min=0.1,
         n_reference_episodes=30,
+        cost_measure=cost_measure,
         **BANDIT,
     )
     model.learn(6000)
@@ -141,13 +143,14 @@ def test_grpcpo_lowers_risk_percentile_where_ppo_finetuning_does_not(tmp_path):
     ppo.learn(6000)
     grpcpo_cost, grpcpo_reward = stochastic_episode_costs(model, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
     ppo_cost, _ = stochastic_episode_costs(ppo, make_vec_env(ConstrainedBanditEnv, n_envs=4, seed=9))
-    grpcpo_percentile = model.risk_network.risk_percentile(grpcpo_cost)
-    ppo_percentile = model.risk_network.risk_percentile(ppo_cost)
-    assert 8.0 < model.mu_ref < 12.0  # the reference costs Binomial(20, 1/2)
+    per = 20.0 if cost_measure == "rate" else 1.0  # the rate of a 20-step episode: its cost / 20
+    grpcpo_percentile = model.risk_network.risk_percentile(grpcpo_cost / per)
+    ppo_percentile = model.risk_network.risk_percentile(ppo_cost / per)
+    assert 8.0 < model.mu_ref * per < 12.0  # the reference costs Binomial(20, 1/2)
     assert ppo_percentile > 0.95  # unconstrained fine-tuning leaves the reference distribution
     # The source sits at the 50th percentile by construction; delta_target = 0.2 (delta_t adapts in [0.1, 0.9]).
     assert grpcpo_percentile <= 0.45
-    assert grpcpo_cost < model.mu_ref
+    assert grpcpo_cost / per < model.mu_ref
     assert grpcpo_reward > -20.0
 
 

@@ -137,8 +137,12 @@ def test_save_load_identical_actions_and_resume(tmp_path):
     assert saved_state.keys() == loaded_state.keys() and len(saved_state) > 0
     for key in saved_state:
         th.testing.assert_close(saved_state[key]["exp_avg"], loaded_state[key]["exp_avg"])
-    assert loaded.cost_limit == 3.0 and loaded.constraint.cost_limit == 3.0
+    # the default rate measure: 3 per 20-step episode is 0.15 per step
+    assert loaded.cost_limit == 3.0 and loaded.constraint.cost_limit == pytest.approx(3.0 / 20)
     assert list(loaded.ep_cost_buffer) == list(model.ep_cost_buffer)
+    # loaded without an env (rl_zoo3.enjoy does): the saved per-step limit comes back, no horizon needed
+    bare = PCPO.load(tmp_path / "pcpo")
+    assert bare.cost_measure == "rate" and bare.cost_rate_limit == pytest.approx(0.15) and bare.cost_horizon == 20
     before = loaded.num_timesteps
     loaded.learn(100, reset_num_timesteps=False)
     assert loaded.num_timesteps == before + 100

@@ -35,6 +35,7 @@ class ConstrainedBanditEnv(ElapsedTimeEnv):
 
     def __init__(self, horizon: int = 20, cost_threshold: float = 0.0, report_cost: bool = True, nan_cost: bool = False):
         super().__init__(horizon)
+        self._max_episode_steps = horizon  # it truncates itself there: its time limit, as TimeLimit names it
         self.cost_threshold = cost_threshold
         self.report_cost = report_cost
         self.nan_cost = nan_cost

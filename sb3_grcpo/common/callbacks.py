@@ -23,7 +23,14 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, check_cost_measure, episode_cost_rates, read_costs
+from sb3_grcpo.common.costs import (
+    DEFAULT_COST_MEASURE,
+    CostEpisode,
+    EpisodeCostTracker,
+    check_cost_measure,
+    episode_cost_rates,
+    read_costs,
+)
 from sb3_grcpo.common.risk import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network, plot_risk_map
 
 __all__ = [
@@ -313,7 +320,7 @@ def run_reference_phase(
     fit_kwargs: dict[str, Any] | None = None,
     deterministic: bool = False,
     max_steps: int | None = None,
-    cost_measure: str = "episode",
+    cost_measure: str = DEFAULT_COST_MEASURE,
 ) -> Phase1Result:
     """
     Phase 1 without a callback: collect the reference episodes, fit a new h_psi on their costs
@@ -454,7 +461,7 @@ class ReferenceCostCallback(BaseCallback):
         max_steps: int | None = None,
         plot_path: str | Path | None = None,
         deltas: dict[str, float] | None = None,
-        cost_measure: str = "episode",
+        cost_measure: str = DEFAULT_COST_MEASURE,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)

@@ -22,6 +22,8 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
+from sb3_grcpo.common.costs import DEFAULT_COST_MEASURE
+
 __all__ = [
     "GeneralizedRiskNetwork",
     "RiskFitResult",
@@ -525,7 +527,7 @@ def plot_risk_map(
     episode_costs: np.ndarray | Sequence[float],
     path: str | Path,
     deltas: Sequence[float] | None = (0.1, 0.5, 0.9),
-    cost_measure: str = "episode",
+    cost_measure: str = DEFAULT_COST_MEASURE,
 ) -> Path:
     """
     Draw the fitted h_psi against the empirical CDF of the Phase-1 costs, to a PNG.

@@ -40,8 +40,10 @@ from sb3_grcpo.experiments.config import (
     ABLATION_ARMS,
     COMPARE_METHODS,
     COST_MEASURE_ARMS,
+    DEFAULT_COMPARE_METHODS,
     DEPENDENT_ARMS,
     FROM_SCRATCH_METHODS,
+    PAPER_COMPARE_METHODS,
     SOURCE_VARIANT,
     VARIANTS,
     check_methods,
@@ -123,7 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="PPO / PCPO from scratch and GRPCPO from the source, per variant and seed")
     _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)")
-    p.add_argument("--methods", nargs="+", default=list(COMPARE_METHODS), help=f"default {' '.join(COMPARE_METHODS)}")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=list(DEFAULT_COMPARE_METHODS),
+        help=f"any of {' '.join(COMPARE_METHODS)}; default {' '.join(DEFAULT_COMPARE_METHODS)} (the package's rate "
+        f"measure; the paper's episode form: {' '.join(PAPER_COMPARE_METHODS)})",
+    )
 
     p = sub.add_parser("ablate", help="ablations on one variant (default HopperLongLeg-v4)")
     _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=("LongLeg",))
@@ -329,7 +337,7 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
     cmd_source(args, source_experiment)
     cmd_zero_shot(args, _experiment(args, None))
     train_experiment = _experiment(args, args.budget)
-    args.methods = list(COMPARE_METHODS)
+    args.methods = list(DEFAULT_COMPARE_METHODS)
     cmd_compare(args, train_experiment)
     path = cmd_report(args)
     tables = path.parent / "compare_table.md"

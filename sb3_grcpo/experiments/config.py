@@ -20,8 +20,14 @@ from sb3_grcpo.envs.registration import env_id as env_id  # re-exported: the eva
 ENV_VERSION = "v4"
 #: Target bodies of the transfer (the source trains on ``{Robot}Tilt``).
 VARIANTS: tuple[str, ...] = ("ShortLeg", "LongLeg")
-#: Methods of the comparison (paper section V.C), in the order of the tables.
-COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
+#: Methods of the comparison (paper section V.C) that ``compare`` can run, in the order of the tables: PPO from
+#: scratch, PCPO from scratch and GRPCPO from the source with the paper's episode measure (``pcpo``, ``grpcpo``)
+#: and with the rate measure (``pcpo_rate``, ``grpcpo_rate``: the package default).
+COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "pcpo_rate", "grpcpo", "grpcpo_rate")
+#: What ``compare`` and ``pipeline`` run by default: PPO, and PCPO and GRPCPO as the package builds them.
+DEFAULT_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo_rate", "grpcpo_rate")
+#: The paper's comparison: PCPO and GRPCPO in the paper's episode form (the committed Hopper/Walker2d evaluation).
+PAPER_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
 #: Ablation arms (paper section V.D plus the comparison the paper lacks) and what each one is.
 ABLATION_ARMS: dict[str, str] = {
     "grpcpo": "GRPCPO, full method (quantile linearisation) from the source",
@@ -48,20 +54,25 @@ COST_MEASURE_ARMS: dict[str, str] = {
 #: reference quantile at delta_target (in the units of that cell's cost measure).
 DEPENDENT_ARMS: dict[str, str] = {"pcpo_source_quantile": "grpcpo", "pcpo_source_quantile_rate": "grpcpo_rate"}
 #: Constructor switches of each GRPCPO arm.
+#: The paper's measure, which the arms without ``_rate`` in their name keep (the package default is the rate).
+EPISODE: dict[str, Any] = {"cost_measure": "episode"}
+RATE: dict[str, Any] = {"cost_measure": "rate"}
+#: Constructor switches of each GRPCPO arm. Each arm names its cost measure, so a cell means the same thing
+#: whatever the package default is.
 ARM_GRPCPO_KWARGS: dict[str, dict[str, Any]] = {
-    "grpcpo": {},
-    "grpcpo_no_risk_net": {"use_risk_network": False},
-    "grpcpo_fixed_threshold": {"adaptive_threshold": False},
-    "grpcpo_random_init": {},  # source=None, reference_source=the source (set where the model is built)
-    "grpcpo_chain": {"risk_linearization": "chain"},
-    "grpcpo_rate": {"cost_measure": "rate"},
+    "grpcpo": EPISODE,
+    "grpcpo_no_risk_net": {**EPISODE, "use_risk_network": False},
+    "grpcpo_fixed_threshold": {**EPISODE, "adaptive_threshold": False},
+    "grpcpo_random_init": EPISODE,  # source=None, reference_source=the source (set where the model is built)
+    "grpcpo_chain": {**EPISODE, "risk_linearization": "chain"},
+    "grpcpo_rate": RATE,
 }
 #: Constructor switches of each PCPO arm (the source quantile arms' limit is set where the model is built).
 ARM_PCPO_KWARGS: dict[str, dict[str, Any]] = {
-    "pcpo": {},
-    "pcpo_rate": {"cost_measure": "rate"},
-    "pcpo_source_quantile": {},
-    "pcpo_source_quantile_rate": {"cost_measure": "rate"},
+    "pcpo": EPISODE,
+    "pcpo_rate": RATE,
+    "pcpo_source_quantile": EPISODE,
+    "pcpo_source_quantile_rate": RATE,
 }
 
 #: Methods trained from scratch (every other training method starts from, or is measured against, the source).
@@ -157,6 +168,11 @@ def parse_overrides(items: list[str], algos: tuple[str, ...] = ALGOS) -> dict[st
                 raise ValueError(f"Unknown algorithm {algo!r} in --override {item!r}: use one of {list(algos)}.")
             target_algos = (algo,)
         key = target.strip()
+        if key == "cost_measure":
+            raise ValueError(
+                f"--override {item!r}: each arm names its cost measure (pcpo, grpcpo and the ablations: 'episode', the "
+                "paper's; pcpo_rate, grpcpo_rate, pcpo_source_quantile_rate: 'rate'): pick the arm instead."
+            )
         try:
             value: Any = ast.literal_eval(raw)
         except (ValueError, SyntaxError):

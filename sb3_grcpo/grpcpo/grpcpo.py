@@ -30,11 +30,11 @@ class GRPCPO(PCPO, ReferenceLearner):
     delta_t adapted by eq. 15; see :class:`~sb3_grcpo.common.constraints.GeneralizedRiskConstraint`
     for the two linearisations.
 
-    The measure (``cost_measure``, a PCPO argument): with ``"episode"`` (the paper's form) h_psi maps an
-    episode cost J_c to its percentile among the reference episodes' costs; with ``"rate"`` it maps a
-    cost rate (mean cost per step) to its percentile among the reference episodes' cost rates
-    (``J_i / length_i``), so a policy that survives longer than the reference's short episodes on the
-    new body is not put above every reference episode by its length alone. Eq. 14 and 15 keep their form.
+    The measure (``cost_measure``, a PCPO argument): with ``"rate"`` (the default) h_psi maps a cost rate
+    (mean cost per step) to its percentile among the reference episodes' cost rates (``J_i / length_i``),
+    so a policy that survives longer than the reference's short episodes on the new body is not put above
+    every reference episode by its length alone; with ``"episode"`` (the paper's form) it maps an episode
+    cost J_c to its percentile among the reference episodes' costs. Eq. 14 and 15 keep their form.
 
     Ablations (paper section V.D): ``use_risk_network=False`` (the constraint on C~ directly, thresholds
     Phi^-1(delta) in normalised-cost units), ``adaptive_threshold=False`` (delta fixed at delta_target),

@@ -24,6 +24,7 @@ from torch.nn import functional as F
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint
 from sb3_grcpo.common.costs import (
+    DEFAULT_COST_MEASURE,
     CostEpisode,
     CostMeasurement,
     EpisodeCostTracker,
@@ -99,13 +100,14 @@ class PCPO(OnPolicyAlgorithm):
 
     What is constrained (``cost_measure``), both measured on the current policy's rollout:
 
-    - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost, ``J_c <= cost_limit``.
-      It rests on the episodes that finished in the rollout (``cost_window=None``) or on the last
-      ``cost_window`` finished episodes. A policy can meet it by ending its episodes sooner.
-    - ``"rate"``: the mean cost per step of the rollout, ``rate <= cost_rate_limit`` (by default
+    - ``"rate"`` (default): the mean cost per step of the rollout, ``rate <= cost_rate_limit`` (by default
       ``cost_limit / H``, the episode budget over the env's horizon H). Falling early buys nothing:
       the rate counts the policy's own steps, and the cost advantages treat a termination as a
       transition to the next episode's first state (the cost process goes on), not as a free end.
+    - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost, ``J_c <= cost_limit``.
+      It rests on the episodes that finished in the rollout (``cost_window=None``) or on the last
+      ``cost_window`` finished episodes. A policy can meet it by ending its episodes sooner, and on
+      HopperLongLeg-v4 it does so on some seeds (``benchmarks/results/robustness/``).
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
     is put on the same scale: ``b = (J_c - d) / T`` with T the mean episode length for "episode",
@@ -128,7 +130,7 @@ class PCPO(OnPolicyAlgorithm):
     :param gae_lambda: GAE's lambda (reward and cost)
     :param cost_limit: d, the largest allowed mean episode cost J_c (for ``cost_measure="rate"`` an
         episode budget over the horizon, unless ``cost_rate_limit`` is given)
-    :param cost_measure: "episode" (J_c, the papers' form; default) or "rate" (mean cost per step)
+    :param cost_measure: "rate" (mean cost per step; default) or "episode" (J_c, the papers' form)
     :param cost_rate_limit: the largest allowed mean cost per step for "rate" (None: ``cost_limit / H``)
     :param cost_horizon: H, the episode horizon that turns ``cost_limit`` into a rate and stands in for
         the episode length when no episode finished in a rollout (None: the env's ``TimeLimit``)
@@ -179,7 +181,7 @@ class PCPO(OnPolicyAlgorithm):
         gamma: float = 0.99,
         gae_lambda: float = 0.97,
         cost_limit: float = 25.0,
-        cost_measure: str = "episode",
+        cost_measure: str = DEFAULT_COST_MEASURE,
         cost_rate_limit: float | None = None,
         cost_horizon: int | None = None,
         source: str | Path | None = None,
@@ -260,7 +262,8 @@ class PCPO(OnPolicyAlgorithm):
         self.cost_horizon = None if cost_horizon is None else int(cost_horizon)
         if self.cost_horizon is None and self.env is not None:
             self.cost_horizon = env_horizon(self.env)
-        if cost_rate_limit is None and cost_measure == "rate" and self.uses_cost_limit:
+        # (SB3's load builds the model with _init_setup_model=False and no env, then restores the saved limit.)
+        if cost_rate_limit is None and cost_measure == "rate" and self.uses_cost_limit and _init_setup_model:
             if self.cost_horizon is None:
                 raise ValueError(
                     "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "

@@ -1,13 +1,19 @@
 #!/usr/bin/env bash
-# The committed evaluation, from an empty results folder, in one ordered run (see COMMANDS.md).
+# The committed evaluation, from empty results folders, in one ordered run (see COMMANDS.md).
 #
-#   bash benchmarks/results/evaluation/reproduce.sh
+#   bash benchmarks/results/evaluation/reproduce.sh               # everything
+#   PART=paper bash benchmarks/results/evaluation/reproduce.sh    # only part 2 (the paper's budget)
 #   RESULTS=/scratch/evaluation WORKERS=2 bash benchmarks/results/evaluation/reproduce.sh
 #
-# RESULTS: the results folder (cells, models, manifest, Optuna journal); default runs/evaluation.
-# WORKERS: local Optuna workers per stage; default 1 (the committed run).
-# OUT:     where the cells' snapshot (OUT/cells) and the report go; default this folder.
-# Relative paths are taken from the repository root.
+# Part 1 (RESULTS, default runs/evaluation): Hopper and Walker2d with 400k-step sources, 150k steps per cell,
+#   PCPO and GRPCPO in the paper's episode form (the first committed evaluation).
+# Part 2 (RESULTS_PAPER, default runs/eval_paper): the paper's 1M-step sources for Ant, HalfCheetah and
+#   Walker2d, 300k steps per cell, the package's rate measure and the paper's episode form side by side.
+# WORKERS: local Optuna workers per stage; default 1 (part 1 ran with 1, part 2 with 2).
+# OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget) and the report go; default this folder.
+# PART:    all (default), 1, paper (2), or report (only the snapshots and the report).
+# Relative paths are taken from the repository root. Each stage's wall time is appended to
+# OUT/stage_times.log (a resumed stage logs the time of that run).
 #
 # Every stage resumes: finished cells are skipped, so rerunning the script after a stop goes on where it
 # stopped, and a second copy started beside it with the same RESULTS joins the same Optuna studies (the cell
@@ -16,31 +22,74 @@ set -euo pipefail
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cd "$HERE/../../.."
 RESULTS="${RESULTS:-runs/evaluation}"
+RESULTS_PAPER="${RESULTS_PAPER:-runs/eval_paper}"
 WORKERS="${WORKERS:-1}"
+PART="${PART:-all}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
-SOURCE_BUDGET=400000
-BUDGET=150000
 S=(python -m sb3_grcpo.experiments)
-R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS")
 
-# 1. Hopper: the PPO source on the stock body, Table I, the comparison over 5 seeds, the ablations over 3.
-"${S[@]}" source --robots Hopper --seeds 0 --budget "$SOURCE_BUDGET" "${R[@]}"
-"${S[@]}" zero-shot --robots Hopper --variants ShortLeg LongLeg "${R[@]}"
-"${S[@]}" compare --robots Hopper --variants LongLeg ShortLeg --seeds 0 1 2 3 4 --budget "$BUDGET" "${R[@]}"
-"${S[@]}" ablate --robots Hopper --variants LongLeg --seeds 0 1 2 --budget "$BUDGET" "${R[@]}"
-# 2. Walker2d, same protocol: the source, Table I, the comparison over 3 seeds.
-"${S[@]}" source --robots Walker2d --seeds 0 --budget "$SOURCE_BUDGET" "${R[@]}"
-"${S[@]}" zero-shot --robots Walker2d --variants ShortLeg LongLeg "${R[@]}"
-"${S[@]}" compare --robots Walker2d --variants LongLeg ShortLeg --seeds 0 1 2 --budget "$BUDGET" "${R[@]}"
+stage() {  # stage NAME ARGS...: run one sb3-grcpo stage and log its wall time
+  local name="$1" start=$SECONDS
+  shift
+  "${S[@]}" "$@"
+  echo "$(date -u +%FT%TZ) ${name}: $((SECONDS - start)) s" >>"$OUT/stage_times.log"
+}
 
-# 3. The snapshot: every finished cell's small files and the sources' models (what the transfer methods load).
-mkdir -p "$OUT/cells"
-cp "$RESULTS/manifest.json" "$OUT/cells/"
-(
-  cd "$RESULTS"
-  find source zero-shot train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
-    -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0
-) | (cd "$RESULTS" && xargs -0 cp --parents -t "$OUT/cells")
+snapshot() {  # snapshot RESULTS DEST: every finished cell's small files and the sources' models
+  mkdir -p "$2"
+  cp "$1/manifest.json" "$2/"
+  (
+    cd "$1"
+    find source zero-shot train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
+      -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0 2>/dev/null
+  ) | (cd "$1" && xargs -0 -r cp --parents -t "$2")
+}
 
-# 4. The report, from the snapshot alone.
-"${S[@]}" report --results-dir "$OUT/cells" --out "$OUT"
+if [[ "$PART" == all || "$PART" == 1 ]]; then
+  R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS")
+  PAPER_FORM=(--methods ppo pcpo grpcpo)
+  # 1a. Hopper: the PPO source on the stock body, Table I, the comparison over 5 seeds, the ablations over 3.
+  stage "1 Hopper source" source --robots Hopper --seeds 0 --budget 400000 "${R[@]}"
+  stage "1 Hopper Table I" zero-shot --robots Hopper --variants ShortLeg LongLeg "${R[@]}"
+  stage "1 Hopper compare" compare --robots Hopper --variants LongLeg ShortLeg --seeds 0 1 2 3 4 "${PAPER_FORM[@]}" \
+    --budget 150000 "${R[@]}"
+  stage "1 Hopper ablate" ablate --robots Hopper --variants LongLeg --seeds 0 1 2 --budget 150000 "${R[@]}"
+  # 1b. Walker2d, same protocol: the source, Table I, the comparison over 3 seeds.
+  stage "1 Walker2d source" source --robots Walker2d --seeds 0 --budget 400000 "${R[@]}"
+  stage "1 Walker2d Table I" zero-shot --robots Walker2d --variants ShortLeg LongLeg "${R[@]}"
+  stage "1 Walker2d compare" compare --robots Walker2d --variants LongLeg ShortLeg --seeds 0 1 2 "${PAPER_FORM[@]}" \
+    --budget 150000 "${R[@]}"
+fi
+
+if [[ "$PART" == all || "$PART" == 2 || "$PART" == paper ]]; then
+  P=(--results-dir "$RESULTS_PAPER" --eval-freq 25000 --eval-episodes 5 --workers "$WORKERS")
+  # PPO and PCPO from scratch, GRPCPO with the default (rate) measure and with the paper's episode form
+  METHODS=(--methods ppo pcpo_rate grpcpo_rate grpcpo)
+  # 2a. The sources at the paper's 1M PPO steps, Table I on all their bodies.
+  stage "2 sources" source --robots Ant HalfCheetah Walker2d --seeds 0 --budget 1000000 "${P[@]}"
+  stage "2 Table I" zero-shot --robots Ant HalfCheetah Walker2d --variants ShortLeg LongLeg "${P[@]}"
+  # 2b. Ant and HalfCheetah, 300k steps per cell, seed by seed: the comparison, then PCPO from the source at
+  #     the reference quantile (rate measure; it takes its limit from the seed's grpcpo_rate cell).
+  for seed in 0 1 2; do
+    stage "2 Ant/HalfCheetah compare seed $seed" compare --robots Ant HalfCheetah --variants ShortLeg LongLeg \
+      --seeds "$seed" "${METHODS[@]}" --budget 300000 "${P[@]}"
+    stage "2 Ant/HalfCheetah quantile seed $seed" measure --robots Ant HalfCheetah --variants ShortLeg LongLeg \
+      --seeds "$seed" --arms pcpo_source_quantile_rate --budget 300000 "${P[@]}"
+  done
+  # 2c. The ablations on AntLongLeg (the paper's testbed), every arm the runner has, 3 seeds.
+  stage "2 Ant ablate" ablate --robots Ant --variants LongLeg --seeds 0 1 2 --budget 300000 "${P[@]}"
+  # 2d. Walker2d's comparison again, on the 1M-step source.
+  stage "2 Walker2d compare" compare --robots Walker2d --variants LongLeg ShortLeg --seeds 0 1 2 "${METHODS[@]}" \
+    --budget 300000 "${P[@]}"
+fi
+
+# 3. The snapshots: every finished cell's result.json, eval.csv, train_episodes.csv, vecnormalize.pkl, the
+#    sources' model.zip and the manifest.
+[[ -d "$RESULTS" ]] && snapshot "$RESULTS" "$OUT/cells"
+[[ -d "$RESULTS_PAPER" ]] && snapshot "$RESULTS_PAPER" "$OUT/cells_paper_budget"
+
+# 4. The report, from the snapshots alone: Hopper from part 1; Ant, HalfCheetah and Walker2d from part 2 (a
+#    robot's cells come from the last folder that holds one of them).
+REPORT=(report --results-dir "$OUT/cells" --out "$OUT")
+[[ -d "$OUT/cells_paper_budget" ]] && REPORT+=(--add-results-dir "$OUT/cells_paper_budget")
+"${S[@]}" "${REPORT[@]}"

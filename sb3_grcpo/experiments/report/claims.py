@@ -47,6 +47,7 @@ HOLDS, DOES_NOT_HOLD, NOT_COMPARABLE = "holds", "does not hold", "not comparable
 CLAIM_COLUMNS: tuple[str, ...] = (
     "robot",
     "body",
+    "method",
     "claim",
     "paper",
     "measured",
@@ -227,6 +228,10 @@ def _diff(a: pd.Series, b: pd.Series, column: str) -> tuple[float, float, float]
     return mean_a - mean_b, se, relative_change_pct(mean_a, mean_b)
 
 
+#: The GRPCPO arms whose claims are checked, each with the PCPO-from-scratch arm of the same cost measure.
+GRPCPO_FORMS: tuple[tuple[str, str], ...] = (("grpcpo", "pcpo"), ("grpcpo_rate", "pcpo_rate"))
+
+
 class _Rows:
     """Collects the rows of one body."""
 
@@ -234,11 +239,14 @@ class _Rows:
         self.robot, self.body, self.budget = robot, body, budget
         self.rows: list[dict[str, str]] = []
 
-    def add(self, claim: str, paper: str, measured: str, spread: str, seeds: str, verdict: tuple[str, str]) -> None:
+    def add(
+        self, method: str, claim: str, paper: str, measured: str, spread: str, seeds: str, verdict: tuple[str, str]
+    ) -> None:
         self.rows.append(
             dict(
                 robot=self.robot,
                 body=self.body,
+                method=method,
                 claim=claim,
                 paper=paper,
                 measured=measured,
@@ -250,43 +258,39 @@ class _Rows:
             )
         )
 
-    def missing(self, claim: str, paper: str, what: str) -> None:
-        self.add(claim, paper, "–", "–", "–", (NOT_COMPARABLE, f"no {what} cells in this report"))
+    def missing(self, method: str, claim: str, paper: str, what: str) -> None:
+        self.add(method, claim, paper, "–", "–", "–", (NOT_COMPARABLE, f"no {what} cells in this report"))
 
 
-def _body_rows(
-    body: Body,
-    zero: pd.Series | None,
-    methods: pd.DataFrame,
-    paper: PaperFigures,
-    budget: str,
-) -> list[dict[str, str]]:
-    """Table I, V.B, V.C.1 and V.C.2 rows of one body (``methods``: the comparison rows indexed by method)."""
-    robot, variant = body
-    out = _Rows(robot, f"{robot}{variant}", budget)
-    table_i = paper.table_i.get(body, {})
+def _table_i_rows(out: _Rows, body: Body, zero: pd.Series | None, paper: PaperFigures) -> None:
     for key, column in (("cost", "eval_cost"), ("reward", "eval_reward")):
-        if key in table_i:
-            measured = "–" if zero is None else f"{zero[f'{column}_mean']:.1f}"
+        if key in paper.table_i.get(body, {}):
             out.add(
+                "source",
                 f"Table I: direct-transfer {key}",
-                f"{table_i[key]:.2f}",
-                measured,
+                f"{paper.table_i[body][key]:.2f}",
+                "–" if zero is None else f"{zero[f'{column}_mean']:.1f}",
                 "–",
                 "1 source",
                 (NOT_COMPARABLE, "a figure of the paper's own source (another run; its cost is undefined, see Caveats)"),
             )
-    grpcpo = methods.loc["grpcpo"] if "grpcpo" in methods.index else None
-    # V.B: against direct transfer
+
+
+def _grpcpo_rows(
+    out: _Rows, body: Body, zero: pd.Series | None, methods: pd.DataFrame, paper: PaperFigures, arm: str, pcpo_arm: str
+) -> None:
+    """V.B, V.C.1 and GRPCPO's V.C.2 rows of one GRPCPO arm, against the PCPO arm of the same cost measure."""
+    grpcpo = methods.loc[arm] if arm in methods.index else None
     improvement = paper.reward_improvement_pct.get(body)
     claim = "V.B: GRPCPO's reward over direct transfer"
     if improvement is None:
-        out.add(claim, "not reported", "–", "–", "–", (NOT_COMPARABLE, "the paper reports no figure for this body"))
+        out.add(arm, claim, "not reported", "–", "–", "–", (NOT_COMPARABLE, "the paper reports no figure for this body"))
     elif grpcpo is None or zero is None:
-        out.missing(claim, f"+{improvement:.1f}%", "GRPCPO or zero-shot")
+        out.missing(arm, claim, f"+{improvement:.1f}%", f"{arm} or zero-shot")
     else:
         diff, se, change = _diff(grpcpo, zero, "eval_reward")
         out.add(
+            arm,
             claim,
             f"+{improvement:.1f}%",
             f"{change:+.0f}%",
@@ -295,12 +299,12 @@ def _body_rows(
             judge_above(diff, se, change, improvement),
         )
     if body in paper.grpcpo_cost:
-        direct_paper = table_i.get("cost", math.nan)
+        direct_paper = paper.table_i.get(body, {}).get("cost", math.nan)
         claim = "V.B: GRPCPO's episode cost after transfer (vs direct transfer)"
         paper_change = relative_change_pct(paper.grpcpo_cost[body], direct_paper)
         paper_text = f"{direct_paper:.1f} -> {paper.grpcpo_cost[body]:.2f} ({paper_change:+.1f}%)"
         if grpcpo is None or zero is None:
-            out.missing(claim, paper_text, "GRPCPO or zero-shot")
+            out.missing(arm, claim, paper_text, f"{arm} or zero-shot")
         else:
             diff, se, change = _diff(grpcpo, zero, "eval_cost")
             verdict, reason = judge_cost_reduction(float(zero["eval_cost_mean"]), float(grpcpo["eval_cost_mean"]), se)
@@ -308,6 +312,7 @@ def _body_rows(
             if verdict == HOLDS and length < direct_length:
                 reason += f", at shorter episodes ({length:.0f} vs {direct_length:.0f} steps): read it with the cost rate"
             out.add(
+                arm,
                 claim,
                 paper_text,
                 f"{zero['eval_cost_mean']:.1f} -> {grpcpo['eval_cost_mean']:.2f}"
@@ -317,34 +322,35 @@ def _body_rows(
                 _seeds(grpcpo, zero),
                 (verdict, reason),
             )
-    # V.C.1: against the methods from scratch
     for base, baseline in paper.baseline_claims.get(body, {}).items():
+        other_arm = pcpo_arm if base == "pcpo" else base
         claim = f"V.C.1: GRPCPO's reward vs {base.upper()} from scratch"
-        if grpcpo is None or base not in methods.index:
-            out.missing(claim, baseline.text, f"GRPCPO or {base}")
+        if grpcpo is None or other_arm not in methods.index:
+            out.missing(arm, claim, baseline.text, f"{arm} or {other_arm}")
             continue
-        other = methods.loc[base]
+        other = methods.loc[other_arm]
         diff, se, change = _diff(grpcpo, other, "eval_reward")
         if baseline.above_pct is not None:
             verdict = judge_above(diff, se, change, baseline.above_pct[0])
         else:
             verdict = judge_within(diff, se, change, baseline.within_pct)
         out.add(
+            arm,
             claim,
             baseline.text,
             f"{change:+.0f}%",
-            f"{_mean_std(grpcpo, 'eval_reward')} vs {_mean_std(other, 'eval_reward')}",
+            f"{_mean_std(grpcpo, 'eval_reward')} vs {other_arm} {_mean_std(other, 'eval_reward')}",
             _seeds(grpcpo, other),
             verdict,
         )
-    # V.C.2: violation rates
     bound = paper.grpcpo_violation_rate_below_pct
     claim = "V.C.2: GRPCPO's share of episodes with a violation"
     if grpcpo is None:
-        out.missing(claim, f"< {bound:g}%", "GRPCPO")
+        out.missing(arm, claim, f"< {bound:g}%", arm)
     else:
         share = 100 * float(grpcpo["eval_violation_rate_mean"])
         out.add(
+            arm,
             claim,
             f"< {bound:g}%",
             f"{share:.0f}%",
@@ -352,14 +358,35 @@ def _body_rows(
             _seeds(grpcpo),
             judge_share(share, 0.0, bound),
         )
+
+
+def _body_rows(
+    body: Body,
+    zero: pd.Series | None,
+    methods: pd.DataFrame,
+    paper: PaperFigures,
+    budget: str,
+) -> list[dict[str, str]]:
+    """Table I, V.B, V.C.1 and V.C.2 rows of one body (``methods``: the comparison rows indexed by method).
+
+    GRPCPO's rows come once for the paper's episode form (``grpcpo``, always: a missing arm says so) and once more
+    for the rate measure (``grpcpo_rate``) where its cells exist.
+    """
+    robot, variant = body
+    out = _Rows(robot, f"{robot}{variant}", budget)
+    _table_i_rows(out, body, zero, paper)
+    for arm, pcpo_arm in GRPCPO_FORMS:
+        if arm == "grpcpo" or arm in methods.index:
+            _grpcpo_rows(out, body, zero, methods, paper, arm, pcpo_arm)
     low, high = paper.ppo_violation_rate_pct
     claim = "V.C.2: PPO from scratch's share of episodes with a violation"
     if "ppo" not in methods.index:
-        out.missing(claim, f"{low:g}%-{high:g}%", "PPO")
+        out.missing("ppo", claim, f"{low:g}%-{high:g}%", "PPO")
     else:
         ppo = methods.loc["ppo"]
         share = 100 * float(ppo["eval_violation_rate_mean"])
         out.add(
+            "ppo",
             claim,
             f"{low:g}%-{high:g}%",
             f"{share:.0f}%",
@@ -377,7 +404,7 @@ def _ablation_rows(env: str, rows: pd.DataFrame, paper: PaperFigures, budget: st
     for arm, paper_change in paper.ablation_reward_change_pct.items():
         claim = f"V.D: {ABLATION_ARMS[arm]}, reward vs the full method"
         if "grpcpo" not in rows.index or arm not in rows.index:
-            out.missing(claim, f"{paper_change:+.1f}% (Ant-LongLeg)", f"{arm} or grpcpo")
+            out.missing(arm, claim, f"{paper_change:+.1f}% (Ant-LongLeg)", f"{arm} or grpcpo")
             continue
         full, ablated = rows.loc["grpcpo"], rows.loc[arm]
         diff, se, change = _diff(ablated, full, "eval_reward")
@@ -385,6 +412,7 @@ def _ablation_rows(env: str, rows: pd.DataFrame, paper: PaperFigures, budget: st
         if body != ABLATION_BODY:
             verdict = (NOT_COMPARABLE, f"the paper ran its ablations on Ant-LongLeg only; measured here: {verdict[1]}")
         out.add(
+            arm,
             claim,
             f"{paper_change:+.1f}% (Ant-LongLeg)",
             f"{change:+.0f}%",

@@ -174,7 +174,8 @@ def write_figures(
     names: list[str] = []
     compare_envs = sorted(train_cells.loc[train_cells["method"].isin(COMPARE_METHODS), "env"].unique())
     if compare_envs:
-        methods = list(COMPARE_METHODS)
+        present = set(train_cells["method"])
+        methods = [m for m in COMPARE_METHODS if m in present]
         title = "Fig. 2 counterpart: reward"
         plot_grid(out / "fig2_reward.png", compare_envs, methods, REWARD_PANELS, evals, trains, bin_width, title)
         plot_grid(
