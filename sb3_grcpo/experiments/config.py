@@ -30,7 +30,7 @@ DEFAULT_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo_rate", "grpcpo_rate")
 PAPER_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
 #: Ablation arms (paper section V.D plus the comparison the paper lacks) and what each one is.
 ABLATION_ARMS: dict[str, str] = {
-    "grpcpo": "GRPCPO, full method (quantile linearisation) from the source",
+    "grpcpo": "GRPCPO, full method (quantile linearisation) from the source, the paper's episode measure",
     "grpcpo_no_risk_net": "w/o generalized risk network (use_risk_network=False)",
     "grpcpo_fixed_threshold": "w/o adaptive threshold (delta fixed at delta_target)",
     "grpcpo_random_init": "w/o reference normalisation: random init, pi_ref still the source",

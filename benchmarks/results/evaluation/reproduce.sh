@@ -10,7 +10,7 @@
 # Part 2 (RESULTS_PAPER, default runs/eval_paper): the paper's 1M-step sources for Ant, HalfCheetah and
 #   Walker2d, 300k steps per cell, the package's rate measure and the paper's episode form side by side.
 # WORKERS: local Optuna workers per stage; default 1 (part 1 ran with 1, part 2 with 2).
-# OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget) and the report go; default this folder.
+# OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget) and the reports go; default this folder.
 # PART:    all (default), 1, paper (2), or report (only the snapshots and the report).
 # Relative paths are taken from the repository root. Each stage's wall time is appended to
 # OUT/stage_times.log (a resumed stage logs the time of that run).
@@ -88,8 +88,11 @@ fi
 [[ -d "$RESULTS" ]] && snapshot "$RESULTS" "$OUT/cells"
 [[ -d "$RESULTS_PAPER" ]] && snapshot "$RESULTS_PAPER" "$OUT/cells_paper_budget"
 
-# 4. The report, from the snapshots alone: Hopper from part 1; Ant, HalfCheetah and Walker2d from part 2 (a
-#    robot's cells come from the last folder that holds one of them).
-REPORT=(report --results-dir "$OUT/cells" --out "$OUT")
-[[ -d "$OUT/cells_paper_budget" ]] && REPORT+=(--add-results-dir "$OUT/cells_paper_budget")
-"${S[@]}" "${REPORT[@]}"
+# 4. The reports, from the snapshots alone: part 1's in this folder, part 2's in paper_budget/, and both together
+#    in combined/ (Hopper from part 1; Ant, HalfCheetah and Walker2d from part 2: a robot's cells come from the last
+#    folder that holds one of them).
+[[ -d "$OUT/cells" ]] && "${S[@]}" report --results-dir "$OUT/cells" --out "$OUT"
+if [[ -d "$OUT/cells_paper_budget" ]]; then
+  "${S[@]}" report --results-dir "$OUT/cells_paper_budget" --out "$OUT/paper_budget"
+  "${S[@]}" report --results-dir "$OUT/cells" --add-results-dir "$OUT/cells_paper_budget" --out "$OUT/combined"
+fi
