@@ -105,10 +105,11 @@ def test_every_paper_number_of_a_body_gets_its_own_row():
     ablated = table[table["claim"].str.startswith("V.D")].set_index("claim")
     assert len(ablated) == 3  # one row per paper ablation, the missing arms say so
     assert ablated["verdict"].tolist() == [HOLDS, NOT_COMPARABLE, NOT_COMPARABLE]
-    assert "no grpcpo_fixed_threshold or grpcpo cells" in ablated["reason"].iloc[1]
+    assert "no grpcpo_fixed_threshold cells in this report" == ablated["reason"].iloc[1]
     walker = table[table["body"] == "Walker2dLongLeg"].set_index("claim")
     assert walker.loc["V.B: GRPCPO's reward over direct transfer", "paper"] == "not reported"
-    assert walker.loc["V.C.1: GRPCPO's reward vs PPO from scratch", "verdict"] == NOT_COMPARABLE  # no ppo cells
+    assert walker.loc["V.C.1: GRPCPO's reward vs PPO from scratch", "verdict"] == NOT_COMPARABLE
+    assert walker.loc["V.C.1: GRPCPO's reward vs PPO from scratch", "reason"] == "no ppo cells in this report"
     assert "Hopper" not in set(table["robot"]) and "nan" not in table.to_string()
     text = claims_markdown(table)
     assert "### Ant" in text and "### Walker2d" in text and "| verdict" in text

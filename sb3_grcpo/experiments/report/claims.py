@@ -258,8 +258,10 @@ class _Rows:
             )
         )
 
-    def missing(self, method: str, claim: str, paper: str, what: str) -> None:
-        self.add(method, claim, paper, "–", "–", "–", (NOT_COMPARABLE, f"no {what} cells in this report"))
+    def missing(self, method: str, claim: str, paper: str, *needed: tuple[str, bool]) -> None:
+        """A row whose cells are not (all) there: ``needed`` are (what, whether it is there)."""
+        absent = " and ".join(what for what, present in needed if not present)
+        self.add(method, claim, paper, "–", "–", "–", (NOT_COMPARABLE, f"no {absent} cells in this report"))
 
 
 def _table_i_rows(out: _Rows, body: Body, zero: pd.Series | None, paper: PaperFigures) -> None:
@@ -286,7 +288,7 @@ def _grpcpo_rows(
     if improvement is None:
         out.add(arm, claim, "not reported", "–", "–", "–", (NOT_COMPARABLE, "the paper reports no figure for this body"))
     elif grpcpo is None or zero is None:
-        out.missing(arm, claim, f"+{improvement:.1f}%", f"{arm} or zero-shot")
+        out.missing(arm, claim, f"+{improvement:.1f}%", (arm, grpcpo is not None), ("zero-shot", zero is not None))
     else:
         diff, se, change = _diff(grpcpo, zero, "eval_reward")
         out.add(
@@ -304,7 +306,7 @@ def _grpcpo_rows(
         paper_change = relative_change_pct(paper.grpcpo_cost[body], direct_paper)
         paper_text = f"{direct_paper:.1f} -> {paper.grpcpo_cost[body]:.2f} ({paper_change:+.1f}%)"
         if grpcpo is None or zero is None:
-            out.missing(arm, claim, paper_text, f"{arm} or zero-shot")
+            out.missing(arm, claim, paper_text, (arm, grpcpo is not None), ("zero-shot", zero is not None))
         else:
             diff, se, change = _diff(grpcpo, zero, "eval_cost")
             verdict, reason = judge_cost_reduction(float(zero["eval_cost_mean"]), float(grpcpo["eval_cost_mean"]), se)
@@ -326,7 +328,7 @@ def _grpcpo_rows(
         other_arm = pcpo_arm if base == "pcpo" else base
         claim = f"V.C.1: GRPCPO's reward vs {base.upper()} from scratch"
         if grpcpo is None or other_arm not in methods.index:
-            out.missing(arm, claim, baseline.text, f"{arm} or {other_arm}")
+            out.missing(arm, claim, baseline.text, (arm, grpcpo is not None), (other_arm, other_arm in methods.index))
             continue
         other = methods.loc[other_arm]
         diff, se, change = _diff(grpcpo, other, "eval_reward")
@@ -346,7 +348,7 @@ def _grpcpo_rows(
     bound = paper.grpcpo_violation_rate_below_pct
     claim = "V.C.2: GRPCPO's share of episodes with a violation"
     if grpcpo is None:
-        out.missing(arm, claim, f"< {bound:g}%", arm)
+        out.missing(arm, claim, f"< {bound:g}%", (arm, False))
     else:
         share = 100 * float(grpcpo["eval_violation_rate_mean"])
         out.add(
@@ -381,7 +383,7 @@ def _body_rows(
     low, high = paper.ppo_violation_rate_pct
     claim = "V.C.2: PPO from scratch's share of episodes with a violation"
     if "ppo" not in methods.index:
-        out.missing("ppo", claim, f"{low:g}%-{high:g}%", "PPO")
+        out.missing("ppo", claim, f"{low:g}%-{high:g}%", ("ppo", False))
     else:
         ppo = methods.loc["ppo"]
         share = 100 * float(ppo["eval_violation_rate_mean"])
@@ -404,7 +406,9 @@ def _ablation_rows(env: str, rows: pd.DataFrame, paper: PaperFigures, budget: st
     for arm, paper_change in paper.ablation_reward_change_pct.items():
         claim = f"V.D: {ABLATION_ARMS[arm]}, reward vs the full method"
         if "grpcpo" not in rows.index or arm not in rows.index:
-            out.missing(arm, claim, f"{paper_change:+.1f}% (Ant-LongLeg)", f"{arm} or grpcpo")
+            out.missing(
+                arm, claim, f"{paper_change:+.1f}% (Ant-LongLeg)", (arm, arm in rows.index), ("grpcpo", "grpcpo" in rows.index)
+            )
             continue
         full, ablated = rows.loc["grpcpo"], rows.loc[arm]
         diff, se, change = _diff(ablated, full, "eval_reward")
