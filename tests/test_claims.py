@@ -41,6 +41,11 @@ def _row(reward: float, cost: float = 5.0, n: int = 3, reward_std: float = 10.0,
 def test_standard_error_and_relative_change():
     assert difference_se(3.0, 3, 4.0, 4) == pytest.approx(math.sqrt(9 / 3 + 16 / 4))
     assert difference_se(3.0, 1, 4.0, 4) == pytest.approx(2.0)  # one seed adds nothing
+    assert math.isnan(difference_se(3.0, 1, 4.0, 1))  # and with one seed on each side there is no spread
+    for judge in (judge_above, judge_within, judge_drop):
+        verdict, reason = judge(50.0, math.nan, 50.0, 10.0)
+        assert verdict == NOT_COMPARABLE and "one seed on each side" in reason and "+50%" in reason
+    assert judge_cost_reduction(100.0, 5.0, math.nan)[0] == NOT_COMPARABLE
     assert relative_change_pct(150.0, 100.0) == 50.0 and relative_change_pct(-50.0, -100.0) == 50.0
     assert math.isnan(relative_change_pct(1.0, 0.0))
 

@@ -16,8 +16,8 @@ verdict with its reason. The verdict rules (pure functions below, each unit-test
   - an ablation's "-X% reward": holds when the arm is below the full method by more than one standard error
     and by at least half of X.
 - **not comparable**: absolute figures of the paper's own runs (Table I: another source policy, a cost
-  the paper does not define), a claim whose baseline is 0, a body or cell the paper did not run, or a
-  row this folder lacks the cells for.
+  the paper does not define), a claim whose baseline is 0, a difference with one seed on each side (no
+  spread to judge it by), a body or cell the paper did not run, or a row this folder lacks the cells for.
 """
 
 from __future__ import annotations
@@ -141,18 +141,29 @@ def relative_change_pct(new: float, old: float) -> float:
 
 def difference_se(std_a: float, n_a: int, std_b: float, n_b: int) -> float:
     """The standard error of a difference of two means (``sqrt(s_a^2 / n_a + s_b^2 / n_b)``); a side with one
-    seed (or no std) adds nothing."""
-    total = 0.0
+    seed (or no std) adds nothing; NaN when neither side has two seeds (no spread to judge a difference by)."""
+    total, spread = 0.0, False
     for std, n in ((std_a, n_a), (std_b, n_b)):
         if n > 1 and std == std:  # not NaN
             total += std**2 / n
-    return math.sqrt(total)
+            spread = True
+    return math.sqrt(total) if spread else math.nan
+
+
+def _one_seed(se: float, change_pct: float) -> tuple[str, str] | None:
+    """The verdict where no side has two seeds: not comparable (the rules need a spread)."""
+    if math.isnan(se):
+        measured = f"{change_pct:+.0f}%" if change_pct == change_pct else "no relative change"
+        return NOT_COMPARABLE, f"one seed on each side, no spread to judge by (measured {measured})"
+    return None
 
 
 def judge_above(diff: float, se: float, change_pct: float, paper_low_pct: float) -> tuple[str, str]:
     """The "X% above" rule (module docstring): ``diff`` = ours minus theirs, ``change_pct`` its relative size."""
     if math.isnan(change_pct):
         return NOT_COMPARABLE, "the baseline's mean is 0, so no relative change exists"
+    if (verdict := _one_seed(se, change_pct)) is not None:
+        return verdict
     needed = MAGNITUDE_SHARE * paper_low_pct
     if diff <= se:
         side = "below" if diff < 0 else "above"
@@ -164,6 +175,8 @@ def judge_above(diff: float, se: float, change_pct: float, paper_low_pct: float)
 
 def judge_within(diff: float, se: float, change_pct: float, bound_pct: float | None) -> tuple[str, str]:
     """The "comparable" rule: within ``bound_pct`` percent or within one standard error."""
+    if (verdict := _one_seed(se, change_pct)) is not None:
+        return verdict
     if abs(diff) <= se:
         return HOLDS, f"{change_pct:+.0f}%, within one standard error ({se:.1f})"
     if bound_pct is not None and abs(change_pct) <= bound_pct:
@@ -177,6 +190,8 @@ def judge_cost_reduction(direct: float, ours: float, se: float) -> tuple[str, st
     if direct <= 0:
         return NOT_COMPARABLE, "direct transfer's episode cost is 0 here: nothing to reduce"
     reduction = 100.0 * (direct - ours) / direct
+    if (verdict := _one_seed(se, -reduction)) is not None:
+        return verdict
     if ours > direct:
         return DOES_NOT_HOLD, f"{-reduction:.0f}% higher than direct transfer"
     if direct - ours <= se:
@@ -199,6 +214,8 @@ def judge_drop(diff: float, se: float, change_pct: float, paper_pct: float) -> t
     least half of X."""
     if math.isnan(change_pct):
         return NOT_COMPARABLE, "the full method's mean reward is 0"
+    if (verdict := _one_seed(se, change_pct)) is not None:
+        return verdict
     if -diff <= se:
         return DOES_NOT_HOLD, f"{change_pct:+.0f}%, not below the full method by more than one standard error ({se:.1f})"
     if change_pct > MAGNITUDE_SHARE * paper_pct:
