@@ -53,7 +53,6 @@ COST_MEASURE_ARMS: dict[str, str] = {
 #: Arms that need another cell of the same env and seed first: the GRPCPO cell whose Phase 1 gives the
 #: reference quantile at delta_target (in the units of that cell's cost measure).
 DEPENDENT_ARMS: dict[str, str] = {"pcpo_source_quantile": "grpcpo", "pcpo_source_quantile_rate": "grpcpo_rate"}
-#: Constructor switches of each GRPCPO arm.
 #: The paper's measure, which the arms without ``_rate`` in their name keep (the package default is the rate).
 EPISODE: dict[str, Any] = {"cost_measure": "episode"}
 RATE: dict[str, Any] = {"cost_measure": "rate"}

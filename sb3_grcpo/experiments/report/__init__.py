@@ -90,8 +90,10 @@ def robot_results(roots: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str
 
     :return: the results, and robot -> the folder its cells come from
     """
-    unique = {Path(root).resolve(): Path(root) for root in reversed(list(roots))}  # a folder named twice: once
-    by_root = [(root, load_results(root)) for root in reversed(list(unique.values()))]
+    unique: dict[Path, Path] = {}  # a folder named twice counts once, where it was first named
+    for root in roots:
+        unique.setdefault(Path(root).resolve(), Path(root))
+    by_root = [(root, load_results(root)) for root in unique.values()]
     owner: dict[str, Path] = {}
     for root, results in by_root:
         for result in results:
@@ -112,8 +114,7 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
     :raises ValueError: clips asked for with several folders
     """
     roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
-    roots = list({r.resolve(): r for r in reversed(roots)}.values())[::-1]
-    if clips is not None and len(roots) > 1:
+    if clips is not None and len({r.resolve() for r in roots}) > 1:
         raise ValueError("Clips read the models of one results folder: pass one --results-dir with --clips.")
     results, owner = robot_results(roots)
     if not results:
@@ -122,7 +123,7 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
             f"No finished cell in {folders}: run `sb3-grcpo source` / `compare` with --results-dir {roots[0]} first."
         )
     out.mkdir(parents=True, exist_ok=True)
-    manifests = {r: read_manifest(r) or {} for r in roots if r in owner.values()}
+    manifests = {r: read_manifest(r) or {} for r in dict.fromkeys(owner.values())}
     paper = load_paper_figures()
     cells = cells_frame(results)
     evals, trains = curves_frames(results)
@@ -239,7 +240,8 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
             "seeds and budget behind it, and a verdict. The rules (`sb3_grcpo/experiments/report/claims.py`): a relative "
             "claim holds when the difference points the paper's way by more than one standard error of the difference "
             "and reaches at least half the paper's figure; a cost reduction holds at 90% or more; a violation share "
-            "holds inside the paper's range; absolute figures of the paper's own runs are not comparable.\n"
+            "holds inside the paper's range; a difference with one seed on each side and absolute figures of the paper's own "
+            "runs are not comparable.\n"
         )
         sections.append(claims_markdown(claims))
     if clips is not None:

@@ -259,21 +259,8 @@ class _Rows:
     def add(
         self, method: str, claim: str, paper: str, measured: str, spread: str, seeds: str, verdict: tuple[str, str]
     ) -> None:
-        self.rows.append(
-            dict(
-                robot=self.robot,
-                body=self.body,
-                method=method,
-                claim=claim,
-                paper=paper,
-                measured=measured,
-                spread=spread,
-                seeds=seeds,
-                budget=self.budget,
-                verdict=verdict[0],
-                reason=verdict[1],
-            )
-        )
+        values = (self.robot, self.body, method, claim, paper, measured, spread, seeds, self.budget, *verdict)
+        self.rows.append(dict(zip(CLAIM_COLUMNS, values, strict=True)))
 
     def missing(self, method: str, claim: str, paper: str, *needed: tuple[str, bool]) -> None:
         """A row whose cells are not (all) there: ``needed`` are (what, whether it is there)."""
