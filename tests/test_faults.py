@@ -79,6 +79,42 @@ def test_a_grid_worker_killed_mid_cell_is_resumed_by_a_rerun(storage_spec, tmp_p
     assert TrialState.RUNNING not in states and states.count(TrialState.FAIL) == 1  # the stale trial was failed
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"  # a zombie has ended
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+def test_a_stage_stopped_with_sigterm_stops_its_workers(tmp_path):
+    # Two workers on two long cells; `kill PID` of the stage (SIGTERM to it alone, not to its group) must not leave
+    # them training (they used to go on taking cells until the study was done).
+    command = [
+        sys.executable, "-m", "sb3_grcpo.experiments", *SOURCE, "--results-dir", str(tmp_path / "results"),
+        "--budget", "200000", "--workers", "2",
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    stage = subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    workers = []
+    try:
+        for line in stage.stdout:  # each worker prints "[cell] running in host:pid" when it starts its cell
+            if " running in " in line:
+                workers.append(int(line.rsplit(":", 1)[1]))
+            if len(workers) == 2:
+                break
+        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+        stage.send_signal(signal.SIGTERM)
+        assert stage.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        stage.kill()
+        stage.wait()
+    deadline = time.time() + 30
+    while any(_alive(pid) for pid in workers) and time.time() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in workers), "a worker outlived its stopped stage"
+    assert not list((tmp_path / "results").glob("source/*/*/seed*/result.json"))  # stopped mid-cell, nothing finished
+
+
 def tuning_storage_spec(storage_kind: str, request: pytest.FixtureRequest, tmp_path: Path) -> str:
     """The zoo's ``--storage``: a ``.log`` journal file (the ending the zoo reads as one) or a PostgreSQL URL."""
     return str(tmp_path / "trials.log") if storage_kind == "journal" else request.getfixturevalue("postgres_url")

@@ -30,6 +30,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import signal
 import socket
 import threading
 import time
@@ -268,6 +269,32 @@ def run_worker(
             study.optimize(objective, n_trials=1)
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+@contextmanager
+def _terminated_with(processes: list[multiprocessing.process.BaseProcess]) -> Iterator[None]:
+    """Stop the worker processes when the stage stops: on an exception, and on SIGTERM (``kill PID``), which
+    would otherwise end only this process and leave its workers taking cells until the study is done.
+
+    A worker stopped this way leaves its cell unfinished, to be run again by the next run of the stage.
+    """
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if on_main_thread else None
+    try:
+        yield
+    finally:
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+        for process in processes:
+            if process.pid is not None:
+                process.join()
+
+
 def _worker_entry(setup: Callable[[], None] | None, args: tuple) -> None:
     if setup is not None:
         setup()
@@ -311,10 +338,11 @@ def run_grid(
         )
         for i in range(workers)
     ]
-    for process in processes:
-        process.start()
-    for process in processes:
-        process.join()
+    with _terminated_with(processes):
+        for process in processes:
+            process.start()
+        for process in processes:
+            process.join()
     failed = [p.name for p in processes if p.exitcode != 0]
     if failed:
         raise RuntimeError(

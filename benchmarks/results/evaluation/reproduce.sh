@@ -40,8 +40,10 @@ snapshot() {  # snapshot RESULTS DEST: every finished cell's small files and the
   cp "$1/manifest.json" "$2/"
   (
     cd "$1"
-    find source zero-shot train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
-      -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0 2>/dev/null
+    # only cells with a result (written last): a cell stopped midway has an eval.csv but is not finished
+    find source zero-shot train -name result.json -printf '%h\0' 2>/dev/null | xargs -0 -r -I{} \
+      find {} -maxdepth 1 -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
+      -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0
   ) | (cd "$1" && xargs -0 -r cp --parents -t "$2")
 }
 
