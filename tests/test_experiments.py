@@ -148,6 +148,9 @@ def test_report_tables_match_their_csv(results):
             row["train_step_violation_rate_mean"], row["train_step_violation_rate_std"], 1, 3
         )
         assert values["eval reward"] == f"{row['eval_reward_mean']:.1f}"
+        if row["method"] == "grpcpo_rate":  # a per-step limit is legible (it was rounded to one decimal: "0.2")
+            assert values["final d_t"] == f"{row['cost_limit_final']:.3f}" and float(values["final d_t"]) < 1
+            assert 0.1 <= float(values["final delta_t"]) <= 0.9
     result = json.loads(
         (
             Path(cells.loc[cells["method"] == "ppo", "cell"].map(lambda c: str(out.parent / c)).iloc[0]) / "result.json"

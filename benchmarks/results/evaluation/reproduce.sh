@@ -8,10 +8,11 @@
 # Part 1 (RESULTS, default runs/evaluation): Hopper and Walker2d with 400k-step sources, 150k steps per cell,
 #   PCPO and GRPCPO in the paper's episode form (the first committed evaluation).
 # Part 2 (RESULTS_PAPER, default runs/eval_paper): the paper's 1M-step sources for Ant, HalfCheetah and
-#   Walker2d, 300k steps per cell, the package's rate measure and the paper's episode form side by side.
+#   Walker2d, 300k steps per cell, the package's rate measure and the paper's episode form side by side;
+#   2e (RESULTS_ANT_ZOO, default runs/ant_zoo_defaults): an Ant source with the RL Zoo's PPO settings, beside the paper's.
 # WORKERS: local Optuna workers per stage; default 1 (part 1 ran with 1, part 2 with 2).
 # OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget) and the reports go; default this folder.
-# PART:    all (default), 1, paper (2), or report (only the snapshots and the report).
+# PART:    all (default), 1, paper (2, with 2e), ant_zoo (only 2e), or report (only the snapshots and the reports).
 # Relative paths are taken from the repository root. Each stage's wall time is appended to
 # OUT/stage_times.log (a resumed stage logs the time of that run).
 #
@@ -23,6 +24,7 @@ HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cd "$HERE/../../.."
 RESULTS="${RESULTS:-runs/evaluation}"
 RESULTS_PAPER="${RESULTS_PAPER:-runs/eval_paper}"
+RESULTS_ANT_ZOO="${RESULTS_ANT_ZOO:-runs/ant_zoo_defaults}"
 WORKERS="${WORKERS:-1}"
 PART="${PART:-all}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
@@ -85,10 +87,26 @@ if [[ "$PART" == all || "$PART" == 2 || "$PART" == paper ]]; then
     --budget 300000 "${P[@]}"
 fi
 
+if [[ "$PART" == all || "$PART" == 2 || "$PART" == paper || "$PART" == ant_zoo ]]; then
+  # 2e. Beside the paper's settings, not instead of them: the paper's PPO settings give no walking Ant source
+  #     (2a), the RL Zoo's Ant-v4 PPO entry (SB3's defaults: [64, 64] networks, GAE lambda 0.95) does. Its own
+  #     results folder (the override is recorded in its manifest and applies to PPO from scratch there too);
+  #     an evaluation every 50k steps.
+  Z=(--results-dir "$RESULTS_ANT_ZOO" --eval-freq 50000 --eval-episodes 5 --workers "$WORKERS"
+    --override ppo:gae_lambda=0.95 --override "ppo:policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]))")
+  stage "2e Ant source, zoo settings" source --robots Ant --seeds 0 --budget 1000000 "${Z[@]}"
+  stage "2e Ant Table I, zoo settings" zero-shot --robots Ant --variants ShortLeg LongLeg "${Z[@]}"
+  for seed in 0 1 2; do
+    stage "2e Ant compare seed $seed, zoo settings" compare --robots Ant --variants ShortLeg LongLeg --seeds "$seed" \
+      --methods ppo grpcpo_rate grpcpo --budget 300000 "${Z[@]}"
+  done
+fi
+
 # 3. The snapshots: every finished cell's result.json, eval.csv, train_episodes.csv, vecnormalize.pkl, the
 #    sources' model.zip and the manifest.
 [[ -d "$RESULTS" ]] && snapshot "$RESULTS" "$OUT/cells"
 [[ -d "$RESULTS_PAPER" ]] && snapshot "$RESULTS_PAPER" "$OUT/cells_paper_budget"
+[[ -d "$RESULTS_ANT_ZOO" ]] && snapshot "$RESULTS_ANT_ZOO" "$OUT/cells_ant_zoo_settings"
 
 # 4. The reports, from the snapshots alone: part 1's in this folder, part 2's in paper_budget/, and both together
 #    in combined/ (Hopper from part 1; Ant, HalfCheetah and Walker2d from part 2: a robot's cells come from the last
@@ -97,4 +115,7 @@ fi
 if [[ -d "$OUT/cells_paper_budget" ]]; then
   "${S[@]}" report --results-dir "$OUT/cells_paper_budget" --out "$OUT/paper_budget"
   "${S[@]}" report --results-dir "$OUT/cells" --add-results-dir "$OUT/cells_paper_budget" --out "$OUT/combined"
+fi
+if [[ -d "$OUT/cells_ant_zoo_settings" ]]; then
+  "${S[@]}" report --results-dir "$OUT/cells_ant_zoo_settings" --out "$OUT/ant_zoo_settings"
 fi

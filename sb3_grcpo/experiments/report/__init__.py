@@ -175,12 +175,17 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
             compare,
             ["env", "method"],
             ("eval", "train"),
-            [("reference_quantile", "ref. quantile", 1), ("cost_limit_final", "final d_t", 1)],
+            [
+                ("reference_quantile", "ref. quantile", 3),
+                ("cost_limit_final", "final d_t", 3),
+                ("delta_final", "final delta_t", 2),
+            ],
             [
                 "## Comparison with PPO and PCPO from scratch (Fig. 2, 3 end points)\n",
                 "`ppo`, `pcpo`: from scratch on the target body; `grpcpo`: from the source. `ref. quantile`: the reference "
-                "cost at delta_target (GRPCPO's Phase 1, h_psi^-1); `final d_t`: the cost limit its last threshold stood "
-                "for.\n",
+                "cost at delta_target (GRPCPO's Phase 1, h_psi^-1), in the method's measure (`_rate`: cost per step, "
+                "otherwise episode cost); `final d_t`: the cost limit its last threshold stood for; `final delta_t`: that "
+                "threshold.\n",
             ],
         ),
         (
