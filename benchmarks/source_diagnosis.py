@@ -12,7 +12,7 @@ deterministic evaluation (reward, tilted share of steps).
         --results benchmarks/results/evaluation/diagnostics/ant_source
 
 Prints a table (one row per run: the last evaluation, the largest approximate KL and the last action std) and writes
-``updates.csv``, ``summary.csv`` and ``curves.png`` under ``--results``.
+``updates.csv``, ``evaluations.csv``, ``summary.csv`` and ``curves.png`` under ``--results``.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def plot(runs: dict[str, tuple[pd.DataFrame, pd.DataFrame]], path: Path) -> None
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=PATH", help="a run: its label and cell folder")
-    parser.add_argument("--results", type=Path, required=True, help="folder for updates.csv, summary.csv and curves.png")
+    parser.add_argument("--results", type=Path, required=True, help="folder for the CSV files and curves.png")
     args = parser.parse_args(argv)
     runs: dict[str, tuple[pd.DataFrame, pd.DataFrame]] = {}
     for item in args.run:
@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> None:
         runs[label] = read_progress(Path(path))
     args.results.mkdir(parents=True, exist_ok=True)
     pd.concat([u.assign(run=label) for label, (u, _) in runs.items()]).to_csv(args.results / "updates.csv", index=False)
+    pd.concat([e.assign(run=label) for label, (_, e) in runs.items()]).to_csv(args.results / "evaluations.csv", index=False)
     summary = pd.DataFrame([summarize(label, u, e) for label, (u, e) in runs.items()])
     summary.to_csv(args.results / "summary.csv", index=False)
     plot(runs, args.results / "curves.png")
