@@ -94,7 +94,9 @@ def plot(runs: dict[str, tuple[pd.DataFrame, pd.DataFrame]], path: Path) -> None
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--run", action="append", required=True, metavar="LABEL=PATH", help="a run: its label and cell folder")
     parser.add_argument("--results", type=Path, required=True, help="folder for the CSV files and curves.png")
     args = parser.parse_args(argv)
