@@ -285,7 +285,7 @@ def _terminated_with(processes: list[multiprocessing.process.BaseProcess]) -> It
     try:
         yield
     finally:
-        if on_main_thread:
+        if previous is not None:  # None: not on the main thread, or a handler installed outside Python
             signal.signal(signal.SIGTERM, previous)
         for process in processes:
             if process.is_alive():
