@@ -100,6 +100,29 @@ if [[ "$PART" == all || "$PART" == 2 || "$PART" == paper || "$PART" == ant_zoo ]
     stage "2e Ant compare seed $seed, zoo settings" compare --robots Ant --variants ShortLeg LongLeg --seeds "$seed" \
       --methods ppo grpcpo_rate grpcpo --budget 300000 "${Z[@]}"
   done
+  # The ablations on AntLongLeg again, on this source (from the paper-settings source no arm walks).
+  stage "2e Ant ablate, zoo settings" ablate --robots Ant --variants LongLeg --seeds 0 1 2 --budget 300000 "${Z[@]}"
+fi
+
+# 2f. HalfCheetah: the paper's PPO settings give a source that runs on its back (2a), so GRPCPO's relative limit
+#     keeps it there. The RL Zoo's tuned HalfCheetah-v4 PPO entry, verbatim, in its own results folder (recorded in
+#     its manifest; PPO from scratch there uses it too): the test with a source that may run upright.
+RESULTS_HALFCHEETAH_ZOO="${RESULTS_HALFCHEETAH_ZOO:-runs/halfcheetah_zoo_settings}"
+if [[ "$PART" == all || "$PART" == 2 || "$PART" == paper || "$PART" == halfcheetah_zoo ]]; then
+  HC_POLICY="dict(log_std_init=-2, ortho_init=False, activation_fn=nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256]))"
+  H=(--results-dir "$RESULTS_HALFCHEETAH_ZOO" --eval-freq 25000 --eval-episodes 5 --workers "$WORKERS"
+    --override ppo:n_steps=512 --override ppo:batch_size=64 --override ppo:gamma=0.98
+    --override ppo:learning_rate=2.0633e-05 --override ppo:ent_coef=0.000401762 --override ppo:clip_range=0.1
+    --override ppo:n_epochs=20 --override ppo:gae_lambda=0.92 --override ppo:max_grad_norm=0.8
+    --override ppo:vf_coef=0.58096 --override "ppo:policy_kwargs=$HC_POLICY")
+  stage "2f HalfCheetah source, zoo settings" source --robots HalfCheetah --seeds 0 --budget 1000000 "${H[@]}"
+  stage "2f HalfCheetah Table I, zoo settings" zero-shot --robots HalfCheetah --variants ShortLeg LongLeg "${H[@]}"
+  for seed in 0 1 2; do
+    stage "2f HalfCheetah compare seed $seed, zoo settings" compare --robots HalfCheetah --variants ShortLeg LongLeg \
+      --seeds "$seed" --methods ppo grpcpo_rate grpcpo --budget 300000 "${H[@]}"
+    stage "2f HalfCheetah quantile seed $seed, zoo settings" measure --robots HalfCheetah --variants ShortLeg LongLeg \
+      --seeds "$seed" --arms pcpo_source_quantile_rate --budget 300000 "${H[@]}"
+  done
 fi
 
 # 3. The snapshots: every finished cell's result.json, eval.csv, train_episodes.csv, vecnormalize.pkl, the
@@ -107,6 +130,7 @@ fi
 [[ -d "$RESULTS" ]] && snapshot "$RESULTS" "$OUT/cells"
 [[ -d "$RESULTS_PAPER" ]] && snapshot "$RESULTS_PAPER" "$OUT/cells_paper_budget"
 [[ -d "$RESULTS_ANT_ZOO" ]] && snapshot "$RESULTS_ANT_ZOO" "$OUT/cells_ant_zoo_settings"
+[[ -d "$RESULTS_HALFCHEETAH_ZOO" ]] && snapshot "$RESULTS_HALFCHEETAH_ZOO" "$OUT/cells_halfcheetah_zoo_settings"
 
 # 4. The reports, from the snapshots alone: part 1's in this folder, part 2's in paper_budget/, and both together
 #    in combined/ (Hopper from part 1; Ant, HalfCheetah and Walker2d from part 2: a robot's cells come from the last
@@ -118,4 +142,7 @@ if [[ -d "$OUT/cells_paper_budget" ]]; then
 fi
 if [[ -d "$OUT/cells_ant_zoo_settings" ]]; then
   "${S[@]}" report --results-dir "$OUT/cells_ant_zoo_settings" --out "$OUT/ant_zoo_settings"
+fi
+if [[ -d "$OUT/cells_halfcheetah_zoo_settings" ]]; then
+  "${S[@]}" report --results-dir "$OUT/cells_halfcheetah_zoo_settings" --out "$OUT/halfcheetah_zoo_settings"
 fi
