@@ -1,9 +1,10 @@
 import copy
 import math
 from collections import deque
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -51,6 +52,21 @@ from sb3_grcpo.common.source import (
 )
 
 SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
+
+
+class PolicyGradients(NamedTuple):
+    """What one batch gives an update: its actions and advantages, the old action distribution, the reward
+    surrogate's value, the actor parameters, the surrogate gradients g (reward) and a (cost), and v -> H v."""
+
+    actions: th.Tensor
+    advantages: th.Tensor
+    cost_advantages: th.Tensor
+    old_distribution: Any
+    reward_surrogate: float
+    actor_params: list[nn.Parameter]
+    g: th.Tensor
+    a: th.Tensor
+    hvp: Callable[..., th.Tensor]
 
 
 def line_search_accepts(
@@ -546,12 +562,13 @@ class PCPO(OnPolicyAlgorithm):
             param.data.copy_(original + flat_step[start : start + n_params].view_as(param))
             start += n_params
 
-    def train(self) -> None:
-        """One PCPO update on the collected rollout: TRPO step, projection, backtracking, critics."""
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
+    def policy_gradients(self, data: CostRolloutBufferSamples) -> PolicyGradients:
+        """
+        The first half of an update, on one batch: the advantages as the surrogates use them, the reward and
+        cost surrogate gradients g and a at the current policy, and the Fisher-vector product.
 
-        data: CostRolloutBufferSamples = next(self.rollout_buffer.get(batch_size=None))
+        :param data: the whole rollout as one batch
+        """
         actions = data.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else data.actions
         advantages = data.advantages
         if self.normalize_advantage:
@@ -564,11 +581,27 @@ class PCPO(OnPolicyAlgorithm):
         reward_surrogate, cost_surrogate, kl_div = self._surrogates(
             data, actions, advantages, cost_advantages, old_distribution
         )
-
         actor_params, grad_kl = self._actor_parameters(kl_div)
-        g = flat_grad(reward_surrogate, actor_params, retain_graph=True)
-        a = flat_grad(cost_surrogate, actor_params, retain_graph=True)
-        hvp = partial(self.hessian_vector_product, actor_params, grad_kl)
+        return PolicyGradients(
+            actions=actions,
+            advantages=advantages,
+            cost_advantages=cost_advantages,
+            old_distribution=old_distribution,
+            reward_surrogate=reward_surrogate.item(),
+            actor_params=actor_params,
+            g=flat_grad(reward_surrogate, actor_params, retain_graph=True),
+            a=flat_grad(cost_surrogate, actor_params, retain_graph=True),
+            hvp=partial(self.hessian_vector_product, actor_params, grad_kl),
+        )
+
+    def train(self) -> None:
+        """One PCPO update on the collected rollout: TRPO step, projection, backtracking, critics."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+
+        data: CostRolloutBufferSamples = next(self.rollout_buffer.get(batch_size=None))
+        terms = self.policy_gradients(data)
+        g, a, hvp = terms.g, terms.a, terms.hvp
 
         measurement = self.cost_measurement()
         linearization = self.constraint.linearize(measurement.value, measurement.per_step_scale)
@@ -594,21 +627,21 @@ class PCPO(OnPolicyAlgorithm):
 
         accepted_fraction, kl_taken = self._backtrack(
             data,
-            actions,
-            advantages,
-            cost_advantages,
-            old_distribution,
-            actor_params,
+            terms.actions,
+            terms.advantages,
+            terms.cost_advantages,
+            terms.old_distribution,
+            terms.actor_params,
             step,
             kl_bound,
-            reward_surrogate.item(),
+            terms.reward_surrogate,
             active,
             linearization.recovery,
         )
         if accepted_fraction == 0.0:
             self._n_rejected_updates += 1
 
-        value_loss, cost_value_loss = self._train_critics(actor_params)
+        value_loss, cost_value_loss = self._train_critics(terms.actor_params)
         self.constraint.update(measurement.value)
         self._constraint_state = self.constraint.state()
         self._n_updates += 1
@@ -620,7 +653,7 @@ class PCPO(OnPolicyAlgorithm):
         self.logger.record(
             "train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())
         )
-        self.logger.record("train/policy_objective", reward_surrogate.item())
+        self.logger.record("train/policy_objective", terms.reward_surrogate)
         self.logger.record("train/cost_measure", self.cost_measure, exclude="tensorboard")
         self.logger.record("train/measured_cost", measurement.value)
         self.logger.record("train/cost_rate", measurement.cost_rate)
