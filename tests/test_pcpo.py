@@ -291,3 +291,32 @@ def test_no_update_is_rejected_at_the_limit(tmp_path, projection, seed):
     assert progress["train/rejected_update_share"].iloc[-1] == 0.0
     cost, _ = stochastic_episode_costs(model, make_env(seed=100 + seed))
     assert cost <= COST_LIMIT + COST_TOLERANCE
+
+
+def test_policy_gradients_are_the_surrogates_slopes_and_leave_the_policy_unchanged():
+    # g and a are what PCPO's step and projection rest on: a small step eps * v changes the reward and the cost
+    # surrogate by eps * g.v and eps * a.v, and H v is the Fisher-vector product (v.Hv > 0).
+    th.manual_seed(0)
+    model = PCPO("MlpPolicy", make_env(n_envs=2), cost_limit=COST_LIMIT, seed=0, **TOY_KWARGS)
+    _, callback = model._setup_learn(model.n_steps * 2)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+    data = next(model.rollout_buffer.get(batch_size=None))
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    terms = model.policy_gradients(data)
+    assert all(th.equal(p, q) for p, q in zip(before, model.policy.parameters(), strict=True))
+    assert terms.g.shape == terms.a.shape == (sum(p.numel() for p in terms.actor_params),)
+
+    v = th.randn_like(terms.g)
+    eps = 1e-3
+    originals = [p.detach().clone() for p in terms.actor_params]
+    model._set_flat(terms.actor_params, originals, eps * v)
+    with th.no_grad():
+        reward, cost, kl = model._surrogates(
+            data, terms.actions, terms.advantages, terms.cost_advantages, terms.old_distribution
+        )
+    model._set_flat(terms.actor_params, originals, th.zeros_like(v))
+    # the old cost surrogate is mean(centred A_c * 1) = 0
+    assert reward.item() - terms.reward_surrogate == pytest.approx(eps * float(th.dot(terms.g, v)), rel=0.05)
+    assert cost.item() == pytest.approx(eps * float(th.dot(terms.a, v)), rel=0.05)
+    quadratic = 0.5 * eps**2 * float(th.dot(v, terms.hvp(v) - model.cg_damping * v))
+    assert kl.item() == pytest.approx(quadratic, rel=0.1)
