@@ -9,10 +9,12 @@
 #   PCPO and GRPCPO in the paper's episode form (the first committed evaluation).
 # Part 2 (RESULTS_PAPER, default runs/eval_paper): the paper's 1M-step sources for Ant, HalfCheetah and
 #   Walker2d, 300k steps per cell, the package's rate measure and the paper's episode form side by side;
-#   2e (RESULTS_ANT_ZOO, default runs/ant_zoo_defaults): an Ant source with the RL Zoo's PPO settings, beside the paper's.
+#   2e (RESULTS_ANT_ZOO, default runs/ant_zoo_defaults): an Ant source with the RL Zoo's PPO settings, beside the paper's;
+#   2f (RESULTS_HALFCHEETAH_ZOO, default runs/halfcheetah_zoo_settings): the same for HalfCheetah (the zoo's tuned entry).
 # WORKERS: local Optuna workers per stage; default 1 (part 1 ran with 1, part 2 with 2).
-# OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget) and the reports go; default this folder.
-# PART:    all (default), 1, paper (2, with 2e), ant_zoo (only 2e), or report (only the snapshots and the reports).
+# OUT:     where the snapshots (OUT/cells, OUT/cells_paper_budget, ...) and the reports go; default this folder.
+# PART:    all (default), 1, paper (2, with 2e and 2f), ant_zoo (only 2e), halfcheetah_zoo (only 2f), or report (only
+#          the snapshots and the reports).
 # Relative paths are taken from the repository root. Each stage's wall time is appended to
 # OUT/stage_times.log (a resumed stage logs the time of that run).
 #
