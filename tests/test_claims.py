@@ -42,8 +42,8 @@ def test_standard_error_and_relative_change():
     assert difference_se(3.0, 3, 4.0, 4) == pytest.approx(math.sqrt(9 / 3 + 16 / 4))
     assert difference_se(3.0, 1, 4.0, 4) == pytest.approx(2.0)  # one seed adds nothing
     assert math.isnan(difference_se(3.0, 1, 4.0, 1))  # and with one seed on each side there is no spread
-    for judge in (judge_above, judge_within, judge_drop):
-        verdict, reason = judge(50.0, math.nan, 50.0, 10.0)
+    for judge, third in ((judge_above, 100.0), (judge_within, 50.0), (judge_drop, 100.0)):
+        verdict, reason = judge(50.0, math.nan, third, 10.0)
         assert verdict == NOT_COMPARABLE and "one seed on each side" in reason and "+50%" in reason
     assert judge_cost_reduction(100.0, 5.0, math.nan)[0] == NOT_COMPARABLE
     assert relative_change_pct(150.0, 100.0) == 50.0 and relative_change_pct(-50.0, -100.0) == 50.0
@@ -51,14 +51,26 @@ def test_standard_error_and_relative_change():
 
 
 def test_an_above_claim_needs_the_direction_beyond_noise_and_half_the_magnitude():
-    assert judge_above(60.0, 10.0, 60.0, 59.2)[0] == HOLDS
-    assert judge_above(30.0, 10.0, 30.0, 59.2)[0] == HOLDS  # half of 59.2 reached
-    verdict, reason = judge_above(20.0, 10.0, 20.0, 59.2)
+    assert judge_above(60.0, 10.0, 100.0, 59.2)[0] == HOLDS
+    assert judge_above(30.0, 10.0, 100.0, 59.2)[0] == HOLDS  # half of 59.2 reached
+    verdict, reason = judge_above(20.0, 10.0, 100.0, 59.2)
     assert verdict == DOES_NOT_HOLD and "less than half" in reason
-    verdict, reason = judge_above(60.0, 80.0, 60.0, 59.2)
+    verdict, reason = judge_above(60.0, 80.0, 100.0, 59.2)
     assert verdict == DOES_NOT_HOLD and "standard error" in reason
-    assert judge_above(-5.0, 1.0, -5.0, 10.0)[0] == DOES_NOT_HOLD
-    assert judge_above(1.0, 0.0, math.nan, 10.0)[0] == NOT_COMPARABLE
+    assert judge_above(-5.0, 1.0, 100.0, 10.0)[0] == DOES_NOT_HOLD
+    assert judge_above(1.0, 0.0, 0.0, 10.0)[0] == NOT_COMPARABLE
+
+
+def test_no_percentage_is_taken_of_a_reward_at_or_below_zero():
+    # from -13 to 43: far above by the difference, "+424%" as a ratio, which says nothing
+    verdict, reason = judge_above(56.0, 10.0, -13.0, 27.2)
+    assert verdict == NOT_COMPARABLE
+    assert "-13.0, not above 0" in reason and "difference +56.0" in reason and "standard error 10.0" in reason
+    assert judge_above(56.0, math.nan, -13.0, 27.2)[0] == NOT_COMPARABLE
+    verdict, reason = judge_drop(-20.0, 5.0, -3.0, -49.9)
+    assert verdict == NOT_COMPARABLE and "the full method's mean reward is -3.0" in reason
+    assert judge_drop(-20.0, 5.0, 0.0, -49.9)[0] == NOT_COMPARABLE
+    assert judge_drop(-20.0, 5.0, 40.0, -49.9)[0] == HOLDS  # the same drop from a positive reward: -50%
 
 
 def test_comparable_claims_cost_reductions_shares_and_ablation_drops():
@@ -73,9 +85,9 @@ def test_comparable_claims_cost_reductions_shares_and_ablation_drops():
     assert judge_cost_reduction(0.0, 5.0, 1.0)[0] == NOT_COMPARABLE
     assert judge_share(0.5, 0.0, 1.0)[0] == HOLDS and judge_share(20.0, 12.3, 28.7)[0] == HOLDS
     assert judge_share(80.0, 12.3, 28.7)[0] == DOES_NOT_HOLD
-    assert judge_drop(-50.0, 10.0, -50.0, -49.9)[0] == HOLDS
-    assert judge_drop(-10.0, 1.0, -10.0, -49.9)[0] == DOES_NOT_HOLD
-    assert judge_drop(40.0, 1.0, 40.0, -49.9)[0] == DOES_NOT_HOLD
+    assert judge_drop(-50.0, 10.0, 100.0, -49.9)[0] == HOLDS
+    assert judge_drop(-10.0, 1.0, 100.0, -49.9)[0] == DOES_NOT_HOLD
+    assert judge_drop(40.0, 1.0, 100.0, -49.9)[0] == DOES_NOT_HOLD
 
 
 def test_every_paper_number_of_a_body_gets_its_own_row():

@@ -16,8 +16,9 @@ verdict with its reason. The verdict rules (pure functions below, each unit-test
   - an ablation's "-X% reward": holds when the arm is below the full method by more than one standard error
     and by at least half of X.
 - **not comparable**: absolute figures of the paper's own runs (Table I: another source policy, a cost
-  the paper does not define), a claim whose baseline is 0, a difference with one seed on each side (no
-  spread to judge it by), a body or cell the paper did not run, or a row this folder lacks the cells for.
+  the paper does not define), a percentage of a baseline reward that is 0 or below (no ratio exists: the
+  reason gives the difference instead), a difference with one seed on each side (no spread to judge it
+  by), a body or cell the paper did not run, or a row this folder lacks the cells for.
 """
 
 from __future__ import annotations
@@ -158,10 +159,27 @@ def _one_seed(se: float, change_pct: float) -> tuple[str, str] | None:
     return None
 
 
-def judge_above(diff: float, se: float, change_pct: float, paper_low_pct: float) -> tuple[str, str]:
-    """The "X% above" rule (module docstring): ``diff`` = ours minus theirs, ``change_pct`` its relative size."""
-    if math.isnan(change_pct):
-        return NOT_COMPARABLE, "the baseline's mean is 0, so no relative change exists"
+def _no_ratio(baseline: float, diff: float, se: float, what: str) -> tuple[str, str] | None:
+    """Not comparable where the reward a percentage is taken of (``baseline``) is 0 or below: "X% above" a
+    negative reward says nothing (from -13 to 43 is "+424%"), so the reason gives the difference itself."""
+    if baseline > 0:
+        return None
+    spread = "" if math.isnan(se) else f" (one standard error {se:.1f})"
+    reason = f"{what}'s mean reward is {baseline:.1f}, not above 0: no percentage of it exists; difference {diff:+.1f}"
+    return NOT_COMPARABLE, reason + spread
+
+
+def judge_above(diff: float, se: float, baseline: float, paper_low_pct: float) -> tuple[str, str]:
+    """The "X% above" rule (module docstring).
+
+    :param diff: our mean minus the baseline's
+    :param se: the standard error of ``diff`` (:func:`difference_se`)
+    :param baseline: the baseline's mean, which the change in percent is taken of
+    :param paper_low_pct: the paper's (lower) figure, in percent
+    """
+    if (verdict := _no_ratio(baseline, diff, se, "the baseline")) is not None:
+        return verdict
+    change_pct = relative_change_pct(baseline + diff, baseline)
     if (verdict := _one_seed(se, change_pct)) is not None:
         return verdict
     needed = MAGNITUDE_SHARE * paper_low_pct
@@ -209,11 +227,18 @@ def judge_share(measured_pct: float, low_pct: float, high_pct: float) -> tuple[s
     return DOES_NOT_HOLD, f"{measured_pct:.1f}% is {side} [{low_pct:g}%, {high_pct:g}%]"
 
 
-def judge_drop(diff: float, se: float, change_pct: float, paper_pct: float) -> tuple[str, str]:
+def judge_drop(diff: float, se: float, full: float, paper_pct: float) -> tuple[str, str]:
     """An ablation's "reward -X%" against the full method: below by more than one standard error and by at
-    least half of X."""
-    if math.isnan(change_pct):
-        return NOT_COMPARABLE, "the full method's mean reward is 0"
+    least half of X.
+
+    :param diff: the arm's mean minus the full method's
+    :param se: the standard error of ``diff``
+    :param full: the full method's mean, which the change in percent is taken of
+    :param paper_pct: the paper's change, in percent (negative)
+    """
+    if (verdict := _no_ratio(full, diff, se, "the full method")) is not None:
+        return verdict
+    change_pct = relative_change_pct(full + diff, full)
     if (verdict := _one_seed(se, change_pct)) is not None:
         return verdict
     if -diff <= se:
@@ -302,7 +327,7 @@ def _grpcpo_rows(
             f"{change:+.0f}%",
             f"{_mean_std(grpcpo, 'eval_reward')} vs {_mean_std(zero, 'eval_reward')}",
             _seeds(grpcpo, zero),
-            judge_above(diff, se, change, improvement),
+            judge_above(diff, se, float(zero["eval_reward_mean"]), improvement),
         )
     if body in paper.grpcpo_cost:
         direct_paper = paper.table_i.get(body, {}).get("cost", math.nan)
@@ -337,7 +362,7 @@ def _grpcpo_rows(
         other = methods.loc[other_arm]
         diff, se, change = _diff(grpcpo, other, "eval_reward")
         if baseline.above_pct is not None:
-            verdict = judge_above(diff, se, change, baseline.above_pct[0])
+            verdict = judge_above(diff, se, float(other["eval_reward_mean"]), baseline.above_pct[0])
         else:
             verdict = judge_within(diff, se, change, baseline.within_pct)
         out.add(
@@ -416,7 +441,7 @@ def _ablation_rows(env: str, rows: pd.DataFrame, paper: PaperFigures, budget: st
             continue
         full, ablated = rows.loc["grpcpo"], rows.loc[arm]
         diff, se, change = _diff(ablated, full, "eval_reward")
-        verdict = judge_drop(diff, se, change, paper_change)
+        verdict = judge_drop(diff, se, float(full["eval_reward_mean"]), paper_change)
         if body != ABLATION_BODY:
             verdict = (NOT_COMPARABLE, f"the paper ran its ablations on Ant-LongLeg only; measured here: {verdict[1]}")
         out.add(
