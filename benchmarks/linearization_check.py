@@ -40,6 +40,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 import sb3_grcpo  # noqa: F401  (registers the environments)
 from sb3_grcpo import GRPCPO, PCPO
 from sb3_grcpo.common.projection import solve_fisher_system, trpo_step_size
+from sb3_grcpo.experiments.report.activity import constraint_activity
 
 
 def load_cell(cell: Path, seed: int) -> PCPO:
@@ -96,8 +97,8 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
     out_of_sample = pairs[~same].groupby("step_batch").predicted_cost_change.mean()
     progress = pd.read_csv(cell / "progress.csv") if (cell / "progress.csv").is_file() else pd.DataFrame()
     logged_b = progress["train/b"].dropna() if "train/b" in progress else pd.Series(dtype=float)
-    logged_active = progress["train/projection_active"].dropna() if "train/projection_active" in progress else logged_b
     violated = logged_b > 0
+    activity = constraint_activity(progress) if violated.size else {"violated_unprojected": 0}
     row: dict[str, float | str] = {
         "cell": str(cell),
         "cost_measure": model.cost_measure,
@@ -110,7 +111,7 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
         "out_of_sample_std": float(out_of_sample.std()),
         "logged_b_mean_when_violated": float(logged_b[violated].mean()) if violated.any() else float("nan"),
         "logged_violated_updates": int(violated.sum()),
-        "logged_violated_unprojected": int((violated & (logged_active == 0)).sum()),
+        "logged_violated_unprojected": int(activity["violated_unprojected"]),
     }
     pairs.insert(0, "cell", str(cell))
     return row, pairs

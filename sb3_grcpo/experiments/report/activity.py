@@ -1,0 +1,70 @@
+"""How often a PCPO or GRPCPO run's constraint was violated and how often its update was projected, from the
+SB3 logger's ``progress.csv`` of the run (a training cell keeps it; the committed snapshots do not).
+
+Each update writes one row with ``train/b`` (the linearised constraint's offset: the measured cost minus its
+limit, or GRPCPO's risk percentile minus delta_t, so ``b > 0`` is a violated constraint), ``train/projection_active``
+(whether the step was projected), ``train/recovery`` and ``train/step_fraction`` (0: the line search rejected
+the step). Evaluation rows of the same file carry none of them and are skipped.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from sb3_grcpo.experiments.report.tables import load_results
+
+PROGRESS_FILE = "progress.csv"
+#: The algorithms whose runs log a constraint.
+CONSTRAINED_ALGOS = ("pcpo", "grpcpo")
+
+
+def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
+    """
+    The constraint's activity over one run's updates.
+
+    :param progress: the run's ``progress.csv`` as a frame
+    :return: ``updates``; ``violated_share`` (b > 0), ``projected_share``, ``violated_unprojected`` (updates whose
+        constraint was violated but whose step was not projected: the first-order test said the step keeps or
+        restores it), ``projected_unviolated``; ``recovery_share``, ``rejected_share``; ``b_last_quarter`` (the mean b
+        over the last quarter of the updates) and, for GRPCPO, ``risk_percentile_last_quarter`` and
+        ``risk_threshold_last`` (delta_t after the last update)
+    :raises ValueError: when no row has ``train/b`` (not a PCPO or GRPCPO run)
+    """
+    if "train/b" not in progress or not progress["train/b"].notna().any():
+        raise ValueError("No update row has train/b: pass the progress.csv of a PCPO or GRPCPO run.")
+    updates = progress.dropna(subset=["train/b"])
+    violated = updates["train/b"] > 0
+    projected = updates["train/projection_active"] > 0
+    last_quarter = updates.tail(max(len(updates) // 4, 1))
+    row: dict[str, float] = {
+        "updates": len(updates),
+        "violated_share": float(violated.mean()),
+        "projected_share": float(projected.mean()),
+        "violated_unprojected": int((violated & ~projected).sum()),
+        "projected_unviolated": int((projected & ~violated).sum()),
+        "recovery_share": float((updates["train/recovery"] > 0).mean()),
+        "rejected_share": float((updates["train/step_fraction"] == 0).mean()),
+        "b_last_quarter": float(last_quarter["train/b"].mean()),
+    }
+    if "train/risk_percentile" in updates:
+        row["risk_percentile_last_quarter"] = float(last_quarter["train/risk_percentile"].mean())
+        row["risk_threshold_last"] = float(updates["train/risk_threshold_next"].iloc[-1])
+    return row
+
+
+def activity_table(root: Path) -> pd.DataFrame:
+    """One row per finished PCPO or GRPCPO training cell under ``root`` (a results folder) that kept its
+    ``progress.csv``: the cell's env, method and seed, then :func:`constraint_activity`."""
+    rows: list[dict[str, Any]] = []
+    for result in load_results(root):
+        folder = Path(result["_dir"])
+        if result.get("kind") != "train" or result.get("algo") not in CONSTRAINED_ALGOS:
+            continue
+        if not (folder / PROGRESS_FILE).is_file():
+            continue
+        activity = constraint_activity(pd.read_csv(folder / PROGRESS_FILE))
+        rows.append({"env": result["env"], "method": result["method"], "seed": result["seed"], **activity})
+    return pd.DataFrame(rows)

@@ -1,0 +1,75 @@
+"""The constraint's activity per run, from the SB3 logger's progress.csv of a PCPO / GRPCPO cell."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sb3_grcpo.experiments.report.activity import activity_table, constraint_activity
+
+
+def _progress(b: list[float], active: list[float], **extra: list[float]) -> pd.DataFrame:
+    updates = pd.DataFrame(
+        {
+            "time/total_timesteps": [2048 * (k + 1) for k in range(len(b))],
+            "train/b": b,
+            "train/projection_active": active,
+            "train/recovery": [0.0] * len(b),
+            "train/step_fraction": [1.0] * (len(b) - 1) + [0.0],
+            **extra,
+        }
+    )
+    evaluation = pd.DataFrame({"time/total_timesteps": [0], "eval/mean_reward": [10.0]})  # no train/ keys
+    return pd.concat([evaluation, updates], ignore_index=True)
+
+
+def test_violated_and_projected_updates_are_counted_per_update_row():
+    progress = _progress(b=[0.5, 0.2, -0.1, -0.3], active=[1.0, 0.0, 1.0, 0.0])
+    activity = constraint_activity(progress)
+    assert activity["updates"] == 4  # the evaluation row is not an update
+    assert activity["violated_share"] == 0.5 and activity["projected_share"] == 0.5
+    assert activity["violated_unprojected"] == 1  # b = 0.2 > 0, not projected
+    assert activity["projected_unviolated"] == 1  # b = -0.1: projected because the step would break it
+    assert activity["rejected_share"] == 0.25 and activity["recovery_share"] == 0.0
+    assert activity["b_last_quarter"] == -0.3  # the last of four updates
+    assert "risk_percentile_last_quarter" not in activity  # PCPO logs no risk percentile
+
+
+def test_grpcpo_runs_report_their_risk_percentile_and_final_threshold():
+    progress = _progress(
+        b=[0.1] * 8,
+        active=[0.0] * 8,
+        **{"train/risk_percentile": [0.9] * 6 + [0.3, 0.5], "train/risk_threshold_next": [0.5] * 7 + [0.42]},
+    )
+    activity = constraint_activity(progress)
+    assert activity["risk_percentile_last_quarter"] == pytest.approx(0.4) and activity["risk_threshold_last"] == 0.42
+    assert activity["violated_unprojected"] == 8
+
+
+def test_a_run_without_a_constraint_is_refused():
+    with pytest.raises(ValueError, match="PCPO or GRPCPO"):
+        constraint_activity(pd.DataFrame({"time/total_timesteps": [1], "train/approx_kl": [0.01]}))
+
+
+def test_the_table_has_a_row_per_finished_constrained_cell_with_a_progress_file(tmp_path: Path):
+    def cell(env: str, method: str, algo: str, progress: bool = True, finished: bool = True) -> None:
+        folder = tmp_path / "train" / env / method / "seed0"
+        folder.mkdir(parents=True)
+        if finished:
+            result = {"kind": "train", "env": env, "method": method, "seed": 0, "algo": algo}
+            (folder / "result.json").write_text(json.dumps(result))
+        if progress:
+            _progress(b=[1.0, -1.0], active=[1.0, 1.0]).to_csv(folder / "progress.csv", index=False)
+
+    cell("HopperLongLeg-v4", "grpcpo", "grpcpo")
+    cell("HopperLongLeg-v4", "pcpo_rate", "pcpo")
+    cell("HopperLongLeg-v4", "ppo", "ppo")  # no constraint
+    cell("HopperShortLeg-v4", "grpcpo", "grpcpo", progress=False)  # a snapshot keeps no progress.csv
+    cell("HopperShortLeg-v4", "pcpo_rate", "pcpo", finished=False)  # still running
+    table = activity_table(tmp_path)
+    assert sorted(table["method"]) == ["grpcpo", "pcpo_rate"] and set(table["env"]) == {"HopperLongLeg-v4"}
+    assert (table["projected_share"] == 1.0).all() and not math.isnan(table["violated_share"].iloc[0])
