@@ -45,7 +45,9 @@ snapshot() {  # snapshot RESULTS DEST: every finished cell's small files and the
   (
     cd "$1"
     # only cells with a result (written last): a cell stopped midway has an eval.csv but is not finished
-    find source zero-shot train -name result.json -printf '%h\0' 2>/dev/null | xargs -0 -r -I{} \
+    for kind in source zero-shot train; do  # the kinds of cells the folder has so far (a stage may not have run)
+      if [[ -d "$kind" ]]; then find "$kind" -name result.json -printf '%h\0'; fi
+    done | xargs -0 -r -I{} \
       find {} -maxdepth 1 -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
       -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0
   ) | (cd "$1" && xargs -0 -r cp --parents -t "$2")
