@@ -98,7 +98,7 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
     progress = pd.read_csv(cell / "progress.csv") if (cell / "progress.csv").is_file() else pd.DataFrame()
     logged_b = progress["train/b"].dropna() if "train/b" in progress else pd.Series(dtype=float)
     violated = logged_b > 0
-    activity = constraint_activity(progress) if violated.size else {"violated_unprojected": 0}
+    activity = constraint_activity(progress) if logged_b.size else {"violated_updates": 0, "violated_unprojected": 0}
     row: dict[str, float | str] = {
         "cell": str(cell),
         "cost_measure": model.cost_measure,
@@ -110,7 +110,7 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
         "out_of_sample_mean": float(out_of_sample.mean()),
         "out_of_sample_std": float(out_of_sample.std()),
         "logged_b_mean_when_violated": float(logged_b[violated].mean()) if violated.any() else float("nan"),
-        "logged_violated_updates": int(violated.sum()),
+        "logged_violated_updates": int(activity["violated_updates"]),
         "logged_violated_unprojected": int(activity["violated_unprojected"]),
     }
     pairs.insert(0, "cell", str(cell))

@@ -31,7 +31,7 @@ def test_violated_and_projected_updates_are_counted_per_update_row():
     progress = _progress(b=[0.5, 0.2, -0.1, -0.3], active=[1.0, 0.0, 1.0, 0.0])
     activity = constraint_activity(progress)
     assert activity["updates"] == 4  # the evaluation row is not an update
-    assert activity["violated_share"] == 0.5 and activity["projected_share"] == 0.5
+    assert activity["violated_updates"] == 2 and activity["violated_share"] == 0.5 and activity["projected_share"] == 0.5
     assert activity["violated_unprojected"] == 1  # b = 0.2 > 0, not projected
     assert activity["projected_unviolated"] == 1  # b = -0.1: projected because the step would break it
     assert activity["rejected_share"] == 0.25 and activity["recovery_share"] == 0.0

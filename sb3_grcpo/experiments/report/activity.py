@@ -26,11 +26,11 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
     The constraint's activity over one run's updates.
 
     :param progress: the run's ``progress.csv`` as a frame
-    :return: ``updates``; ``violated_share`` (b > 0), ``projected_share``, ``violated_unprojected`` (updates whose
-        constraint was violated but whose step was not projected: the first-order test said the step keeps or
-        restores it), ``projected_unviolated``; ``recovery_share``, ``rejected_share``; ``b_last_quarter`` (the mean b
-        over the last quarter of the updates) and, for GRPCPO, ``risk_percentile_last_quarter`` and
-        ``risk_threshold_last`` (delta_t after the last update)
+    :return: ``updates``; ``violated_updates`` and ``violated_share`` (b > 0), ``projected_share``,
+        ``violated_unprojected`` (updates whose constraint was violated but whose step was not projected: the
+        first-order test said the step keeps or restores it), ``projected_unviolated``; ``recovery_share``,
+        ``rejected_share``; ``b_last_quarter`` (the mean b over the last quarter of the updates) and, for GRPCPO,
+        ``risk_percentile_last_quarter`` and ``risk_threshold_last`` (delta_t after the last update)
     :raises ValueError: when no row has ``train/b`` (not a PCPO or GRPCPO run)
     """
     if "train/b" not in progress or not progress["train/b"].notna().any():
@@ -41,6 +41,7 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
     last_quarter = updates.tail(max(len(updates) // 4, 1))
     row: dict[str, float] = {
         "updates": len(updates),
+        "violated_updates": int(violated.sum()),
         "violated_share": float(violated.mean()),
         "projected_share": float(projected.mean()),
         "violated_unprojected": int((violated & ~projected).sum()),
