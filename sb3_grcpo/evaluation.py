@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import (
     unwrap_vec_wrapper,
 )
 
+from sb3_grcpo.common.buffers import CostRolloutBuffer
 from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, summarize_episodes
 
 __all__ = ["CostEvalCallback", "evaluate_with_cost", "summarize_episodes"]
@@ -213,9 +214,8 @@ class CostEvalCallback(EvalCallback):
     def _cost_required(self) -> bool:
         if self.require_cost is not None:
             return self.require_cost
-        from sb3_grcpo.pcpo.pcpo import PCPO  # (GRPCPO is a PCPO)
-
-        return isinstance(self.model, PCPO)
+        # a model that trains on costs (PCPO, GRPCPO: their rollout buffer carries them) must be evaluated on them
+        return isinstance(getattr(self.model, "rollout_buffer", None), CostRolloutBuffer)
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         super()._log_success_callback(locals_, globals_)

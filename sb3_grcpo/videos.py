@@ -42,7 +42,7 @@ def body_frame(env_id: str, seed: int = 0, width: int = FRAME_SIZE[0], height: i
 
 def load_policy(algo: str, model_path: str | Path) -> Any:
     """The saved ``algo`` model (``ppo``, ``pcpo``, ``grpcpo``; a cell's ``result.json`` names it) on the CPU."""
-    from sb3_grcpo.common.hyperparams import algo_class
+    from sb3_grcpo.hyperparams import algo_class
 
     return algo_class(algo).load(model_path, device="cpu")
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sb3_grcpo.common.constraints import GaussianRiskMap, GeneralizedRiskConstraint
-from sb3_grcpo.common.risk import GeneralizedRiskNetwork, adaptive_threshold_update, fit_risk_network
+from sb3_grcpo.grpcpo.risk_constraint import GaussianRiskMap, GeneralizedRiskConstraint, adaptive_threshold_update
+from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, fit_risk_network
 
 
 @pytest.fixture(scope="module")

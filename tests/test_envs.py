@@ -329,7 +329,7 @@ def test_core_imports_none_of_the_extras():
         "import sys\n"
         "import sb3_grcpo\n"
         "from sb3_grcpo import GRPCPO, PCPO\n"
-        "import sb3_grcpo.common.callbacks, sb3_grcpo.envs.morphology, sb3_grcpo.envs.tilt, sb3_grcpo.evaluation\n"
+        "import sb3_grcpo.grpcpo.phase1, sb3_grcpo.envs.morphology, sb3_grcpo.envs.tilt, sb3_grcpo.evaluation\n"
         f"print(sorted(name for name in {EXTRAS_ONLY!r} if name in sys.modules))\n"
     )
     result = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, timeout=120)

@@ -22,13 +22,14 @@ import pytest
 import yaml
 from filelock import FileLock, Timeout
 
-from sb3_grcpo.common.hyperparams import safe_eval_kwargs
 from sb3_grcpo.experiments.cells import LOCK_FILE, Cell, Experiment, claim_cell, is_finished, source_cell, train_cell
 from sb3_grcpo.experiments.cli import main
 from sb3_grcpo.experiments.config import method_settings, parse_overrides
-from sb3_grcpo.experiments.grid import make_storage, run_worker, study_name
+from sb3_grcpo.experiments.grid import run_worker, study_name
 from sb3_grcpo.experiments.report import format_mean_std
 from sb3_grcpo.experiments.report.tables import ablation_cells
+from sb3_grcpo.hyperparams import safe_eval_kwargs
+from sb3_grcpo.optuna_storage import make_storage
 
 BUDGET = 1000
 TINY = [
@@ -269,7 +270,8 @@ import sys, time
 from pathlib import Path
 import optuna
 from sb3_grcpo.experiments.cells import claim_cell
-from sb3_grcpo.experiments.grid import make_storage, study_name
+from sb3_grcpo.experiments.grid import study_name
+from sb3_grcpo.optuna_storage import make_storage
 root, ids = Path(sys.argv[1]), sys.argv[2].split(",")
 sampler = optuna.samplers.GridSampler({"cell": ids}, seed=0)
 storage = make_storage(str(root / "optuna.journal"))
@@ -457,7 +459,7 @@ def test_a_source_quantile_arm_refuses_a_grpcpo_cell_of_the_other_measure(tmp_pa
 
 def test_a_yml_entry_can_choose_the_cost_measure(tmp_path):
     from sb3_grcpo import PCPO
-    from sb3_grcpo.common.hyperparams import check_hyperparameter_names, hyperparams_file, load_settings, read_entries
+    from sb3_grcpo.hyperparams import check_hyperparameter_names, hyperparams_file, load_settings, read_entries
 
     for algo in ("pcpo", "grpcpo"):
         entries = read_entries(hyperparams_file(algo))
@@ -495,7 +497,7 @@ sys.exit(main(["--help"]))
 
 
 def test_the_risk_map_plot_needs_matplotlib_when_the_callback_is_built(monkeypatch, tmp_path):
-    from sb3_grcpo.common.callbacks import ReferenceCostCallback
+    from sb3_grcpo.grpcpo.phase1 import ReferenceCostCallback
 
     ReferenceCostCallback(plot_path=tmp_path / "risk.png")  # matplotlib is installed here
     monkeypatch.setitem(sys.modules, "matplotlib", None)

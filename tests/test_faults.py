@@ -22,7 +22,8 @@ from zoo_runs import STUDY, TIMEOUT, create_tuning_study, tuning_trials, tuning_
 
 from sb3_grcpo.experiments.cells import LOCK_FILE, RESULT_FILE
 from sb3_grcpo.experiments.cli import main
-from sb3_grcpo.experiments.grid import GRACE_INTERVALS, make_storage, run_worker
+from sb3_grcpo.experiments.grid import run_worker
+from sb3_grcpo.optuna_storage import GRACE_INTERVALS, make_storage
 from zoo_plugin import registration
 from zoo_plugin.errors import ZooConfigError
 

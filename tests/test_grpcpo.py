@@ -13,7 +13,7 @@ from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs
 
 import sb3_grcpo  # noqa: F401
 from sb3_grcpo import GRPCPO
-from sb3_grcpo.common.callbacks import ReferenceCostCallback
+from sb3_grcpo.grpcpo.phase1 import ReferenceCostCallback
 
 TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)
 BANDIT = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)

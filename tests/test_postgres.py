@@ -17,7 +17,7 @@ import storages
 from optuna.trial import TrialState
 from zoo_runs import TIMEOUT, journal_tuning_study, run_tuning_workers, zoo_env, zoo_source
 
-from sb3_grcpo.experiments.grid import make_storage
+from sb3_grcpo.optuna_storage import make_storage
 
 postgres_url = storages.postgres_url
 REPO = Path(__file__).resolve().parents[1]

@@ -9,14 +9,9 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_grcpo.common.risk import (
-    GeneralizedRiskNetwork,
-    adaptive_threshold_update,
-    fit_risk_network,
-    plot_risk_map,
-    rank_labels,
-    validate_threshold_bounds,
-)
+from sb3_grcpo.grpcpo.risk_constraint import adaptive_threshold_update, validate_threshold_bounds
+from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, fit_risk_network, rank_labels
+from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
 
 
 def _skewed(rng: np.random.Generator) -> np.ndarray:

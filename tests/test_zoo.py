@@ -28,10 +28,10 @@ import zoo_runs
 from zoo_runs import journal_tuning_study, tuning_trials, tuning_worker, zoo_source
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
-from sb3_grcpo.common.hyperparams import check_hyperparameter_names
 from sb3_grcpo.common.source import resolve_source as resolve_checkpoint
 from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS
 from sb3_grcpo.envs.registration import source_env_id
+from sb3_grcpo.hyperparams import check_hyperparameter_names
 from zoo_plugin import callbacks, plot_cost, registration, samplers
 from zoo_plugin.errors import ZooConfigError
 from zoo_plugin.sources import resolve_source
@@ -156,7 +156,7 @@ def test_wheel_ships_the_hook_at_its_root_and_the_hyperparameter_files(tmp_path)
     source = tmp_path / "src"
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
     for name in ("sb3_grcpo", "zoo_plugin", "hyperparams"):
-        shutil.copytree(REPO / name, source / name, ignore=ignore)
+        shutil.copytree(REPO / name, source / name, ignore=ignore, symlinks=True)  # the package data link stays a link
     for name in ("setup.py", "setup.cfg", "pyproject.toml", "README.md"):
         if (REPO / name).exists():
             shutil.copyfile(REPO / name, source / name)
@@ -182,7 +182,8 @@ def test_wheel_ships_the_hook_at_its_root_and_the_hyperparameter_files(tmp_path)
         names = set(archive.namelist())
         assert archive.read("sb3_grcpo_zoo.pth") == (REPO / "zoo_plugin/_hook.pth").read_bytes()
         for algo in ("ppo", "pcpo", "grpcpo"):
-            assert archive.read(f"zoo_plugin/hyperparams/{algo}.yml") == (REPO / f"hyperparams/{algo}.yml").read_bytes()
+            packaged = archive.read(f"sb3_grcpo/default_hyperparams/{algo}.yml")  # package data, read by importlib
+            assert packaged == (REPO / f"hyperparams/{algo}.yml").read_bytes()
     assert {"zoo_plugin/_hook.py", "zoo_plugin/registration.py", "sb3_grcpo/__init__.py"} <= names
 
 
@@ -329,18 +330,19 @@ def test_the_core_loader_imports_without_rl_zoo3_and_optuna(tmp_path):
     code = """
 import sys
 sys.modules["rl_zoo3"] = sys.modules["optuna"] = None  # an import of either fails
-from sb3_grcpo.common.hyperparams import hyperparams_folder, load_settings
+from sb3_grcpo.hyperparams import hyperparams_folder, load_settings
 from sb3_grcpo.common.source import resolve_source
 settings = load_settings("grpcpo", "HopperShortLeg-v4")
 print(hyperparams_folder(), settings.kwargs["delta_target"], settings.normalize, "source" in settings.kwargs)
 """
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     out = run(["-c", code], tmp_path, env).stdout.strip().splitlines()[-1]
-    assert out == f"{REPO / 'hyperparams'} 0.5 {{}} False"  # the repository's files first (a checkout)
+    folder, rest = out.split(" ", 1)
+    assert Path(folder).resolve() == REPO / "hyperparams" and rest == "0.5 {} False"  # a checkout: the repo's files
 
 
 def test_an_entry_with_keys_only_the_zoo_applies_is_refused_outside_the_zoo(tmp_path):
-    from sb3_grcpo.common.hyperparams import load_settings
+    from sb3_grcpo.hyperparams import load_settings
 
     entry = {"n_envs": 2, "normalize": "dict(norm_reward=False)", "n_steps": 64, "policy_kwargs": "dict(net_arch=[8])"}
     (tmp_path / "pcpo.yml").write_text(yaml.dump({"default": entry, "HopperTilt-v4": {**entry, "frame_stack": 4}}))
@@ -382,7 +384,7 @@ def test_reading_hyperparameters_uses_ours_unless_conf_and_binds_the_cost_callba
 
     ours = manager("ppo", "HopperTilt-v4")  # the source policies: our ppo.yml
     ours.read_hyperparameters()
-    assert ours.config == str(REPO / "hyperparams/ppo.yml")
+    assert Path(ours.config).resolve() == REPO / "hyperparams/ppo.yml"
     zoo = manager("ppo", "CartPole-v1")  # other ids: the zoo's own file
     zoo.read_hyperparameters()
     assert Path(zoo.config).parent.name == "hyperparams" and Path(zoo.config).parent.parent != REPO

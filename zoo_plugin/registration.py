@@ -13,7 +13,7 @@ The patches, each standing in for one zoo function (tests/test_zoo.py covers 1-3
 1. ``ExperimentManager.read_hyperparameters`` is wrapped (:func:`read_hyperparameters`). The zoo reads
    ``-conf`` or else only its own ``hyperparams/{algo}.yml``, and has no hook between reading the
    hyperparameters and building the model. Before the zoo's reader: without ``-conf``, pcpo/grpcpo (and ppo
-   on this package's env ids) read this package's files (:func:`sb3_grcpo.common.hyperparams.hyperparams_folder`).
+   on this package's env ids) read this package's files (:func:`sb3_grcpo.hyperparams.hyperparams_folder`).
    After it, before any model or env is built: the keys of pcpo/grpcpo are checked against the constructor,
    ``source`` / ``reference_source`` are resolved to concrete checkpoints (:mod:`zoo_plugin.sources`), and
    the ``tuning_*`` keys become the run's :class:`~zoo_plugin.callbacks.CostObjective`.
@@ -30,14 +30,14 @@ The patches, each standing in for one zoo function (tests/test_zoo.py covers 1-3
    zoo opens ``--storage`` itself: a ``.log`` journal file as it is, an RDB URL string handed to
    ``optuna.create_study`` (an ``RDBStorage`` without a heartbeat). So a killed worker's trial stayed RUNNING,
    and ``--max-total-trials`` (which counts RUNNING trials) ended the study short. Before the zoo's function,
-   ``--storage`` is opened as the runner opens its own (:func:`sb3_grcpo.experiments.grid.make_storage`): a
+   ``--storage`` is opened as the runner opens its own (:func:`sb3_grcpo.optuna_storage.make_storage`): a
    journal file whose last record was cut is repaired, an RDB URL gets Optuna's heartbeat
    (``SB3_GRCPO_HEARTBEAT_SECONDS``); the study's stale RUNNING trials (a dead worker's) are failed
-   (:func:`~sb3_grcpo.experiments.grid.fail_stale_trials`). While the zoo's function runs,
+   (:func:`~sb3_grcpo.optuna_storage.fail_stale_trials`). While the zoo's function runs,
    ``rl_zoo3.exp_manager.optuna`` (the module name it calls ``create_study`` through) is bound to a copy of
    optuna whose ``create_study`` takes that storage, so Optuna beats for RDB trials and fails stale ones before
    each trial, and ``self.objective`` runs each trial inside
-   :func:`~sb3_grcpo.experiments.grid.journal_heartbeat` (a journal trial's ``heartbeat`` user attribute).
+   :func:`~sb3_grcpo.optuna_storage.journal_heartbeat` (a journal trial's ``heartbeat`` user attribute).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ import sys
 from collections.abc import Iterator
 from typing import Any
 
-from sb3_grcpo.common.hyperparams import (
+from sb3_grcpo.hyperparams import (
     SOURCE_KEYS,
     TUNING_KEYS,
     algo_class,
@@ -201,7 +201,7 @@ def read_hyperparameters(zoo_read_hyperparameters: Any) -> Any:
 
 
 def open_tuning_storage(spec: str | None, study_name: str | None) -> Any:
-    """The storage of an ``-optimize`` run's ``--storage``, opened by :func:`sb3_grcpo.experiments.grid.make_storage`
+    """The storage of an ``-optimize`` run's ``--storage``, opened by :func:`sb3_grcpo.optuna_storage.make_storage`
     (a ``.log`` journal file repaired when its last record was cut, an RDB URL with Optuna's heartbeat), with the
     stale RUNNING trials of the study ``study_name`` failed.
 
@@ -213,7 +213,7 @@ def open_tuning_storage(spec: str | None, study_name: str | None) -> Any:
     import optuna
     from optuna.trial import TrialState
 
-    from sb3_grcpo.experiments.grid import fail_stale_trials, grace_seconds, make_storage
+    from sb3_grcpo.optuna_storage import fail_stale_trials, grace_seconds, make_storage
 
     if spec is None or not (spec.endswith(".log") or "://" in spec):
         return None
@@ -279,7 +279,7 @@ def hyperparameters_optimization(zoo_hyperparameters_optimization: Any) -> Any:
             return zoo_hyperparameters_optimization(self)
         import rl_zoo3.exp_manager as exp_manager
 
-        from sb3_grcpo.experiments.grid import journal_heartbeat
+        from sb3_grcpo.optuna_storage import journal_heartbeat
 
         zoo_objective = self.objective
 

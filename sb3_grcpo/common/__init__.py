@@ -1,1 +1,1 @@
-"""Building blocks shared by PCPO and GRPCPO: buffers, policies, projection, constraints, risk map."""
+"""Building blocks shared by PCPO and GRPCPO: costs, buffers, policies, the projection, the constraint interface and the source checkpoint."""

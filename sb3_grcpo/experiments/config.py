@@ -2,7 +2,7 @@
 
 The method hyperparameters come from the package's RL Zoo files ``hyperparams/{ppo,pcpo,grpcpo}.yml``
 (the single source of truth, also used by ``python -m rl_zoo3.train``), read by the package's one loader
-(:mod:`sb3_grcpo.common.hyperparams`): the entry for the env id, with the zoo-only keys turned into what
+(:mod:`sb3_grcpo.hyperparams`): the entry for the env id, with the zoo-only keys turned into what
 they stand for (``normalize`` -> a VecNormalize wrapper, ``n_envs`` -> the number of envs, ``policy`` ->
 the policy argument) and ``n_timesteps`` replaced by the experiment's budget.
 """
@@ -12,9 +12,9 @@ from __future__ import annotations
 import ast
 from typing import Any
 
-from sb3_grcpo.common.hyperparams import ALGOS, MethodSettings, algo_parameters, load_settings, safe_eval_kwargs
 from sb3_grcpo.envs.registration import MAX_EPISODE_STEPS, ROBOTS, SOURCE_VARIANT, parse_env_id
 from sb3_grcpo.envs.registration import env_id as env_id  # re-exported: the evaluation's ids, {Robot}{Variant}-v4
+from sb3_grcpo.hyperparams import ALGOS, MethodSettings, algo_parameters, load_settings, safe_eval_kwargs
 
 #: Version of the MuJoCo envs the paper uses.
 ENV_VERSION = "v4"

@@ -6,10 +6,12 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
-from sb3_grcpo.common.callbacks import Phase1Result, ReferenceCostCallback, ReferenceLearner, restart_rollouts
-from sb3_grcpo.common.constraints import RISK_LINEARIZATIONS, CostConstraint, GaussianRiskMap, GeneralizedRiskConstraint
+from sb3_grcpo.common.constraints import CostConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.common.risk import GeneralizedRiskNetwork, plot_risk_map
+from sb3_grcpo.grpcpo.phase1 import Phase1Result, ReferenceCostCallback, ReferenceLearner, restart_rollouts
+from sb3_grcpo.grpcpo.risk_constraint import RISK_LINEARIZATIONS, GaussianRiskMap, GeneralizedRiskConstraint
+from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork
+from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
 from sb3_grcpo.pcpo.pcpo import PCPO
 
 SelfGRPCPO = TypeVar("SelfGRPCPO", bound="GRPCPO")
@@ -20,14 +22,14 @@ class GRPCPO(PCPO, ReferenceLearner):
     Generalized-Risk Constrained Policy Optimization (GRPCPO): PCPO whose constraint is a risk
     percentile relative to the transferred source policy's cost distribution in the target body.
 
-    Phase 1 (before the first update; :class:`~sb3_grcpo.common.callbacks.ReferenceCostCallback`,
+    Phase 1 (before the first update; :class:`~sb3_grcpo.grpcpo.phase1.ReferenceCostCallback`,
     installed by :meth:`learn`, which hands its outcome to :meth:`install_reference`): roll the reference
     policy pi_ref (the unchanged source) in the target env for ``n_reference_episodes``, compute mu_ref and
     sigma_ref (eq. 8), fit h_psi on the rank labels (eq. 12-13), freeze it, warm-start the cost critic on
     those rollouts.
 
     Phase 2 (every update): PCPO onto ``h_psi(C~(pi), mu_ref, sigma_ref, m) <= delta_t`` (eq. 14),
-    delta_t adapted by eq. 15; see :class:`~sb3_grcpo.common.constraints.GeneralizedRiskConstraint`
+    delta_t adapted by eq. 15; see :class:`~sb3_grcpo.grpcpo.risk_constraint.GeneralizedRiskConstraint`
     for the two linearisations.
 
     The measure (``cost_measure``, a PCPO argument): with ``"rate"`` (the default) h_psi maps a cost rate
@@ -161,7 +163,7 @@ class GRPCPO(PCPO, ReferenceLearner):
     # ------------------------------------------------------------------ phase 1
     def install_reference(self, result: Phase1Result) -> None:
         """
-        Take Phase 1's outcome (the :class:`~sb3_grcpo.common.callbacks.ReferenceLearner` method that
+        Take Phase 1's outcome (the :class:`~sb3_grcpo.grpcpo.phase1.ReferenceLearner` method that
         :class:`ReferenceCostCallback` calls): the fitted, frozen h_psi, mu_ref, sigma_ref, the reference
         samples; warm-start the cost critic on the reference rollouts; restart the rollouts from a fresh
         reset of the env (Phase 1 stepped it).

@@ -8,8 +8,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from toy_envs import ScheduledCostEnv
 
-from sb3_grcpo.common import callbacks as callbacks_module
-from sb3_grcpo.common.callbacks import (
+from sb3_grcpo.grpcpo import phase1 as phase1_module
+from sb3_grcpo.grpcpo.phase1 import (
     Phase1Result,
     ReferenceCostCallback,
     ReferenceLearner,
@@ -116,9 +116,9 @@ def test_phase1_leaves_the_model_as_sb3_expects_and_runs_once():
 
 def test_plain_ppo_learn_with_the_callback(monkeypatch):
     runs = []
-    original = callbacks_module.run_reference_phase
+    original = phase1_module.run_reference_phase
     monkeypatch.setattr(
-        callbacks_module, "run_reference_phase", lambda *args, **kwargs: runs.append(1) or original(*args, **kwargs)
+        phase1_module, "run_reference_phase", lambda *args, **kwargs: runs.append(1) or original(*args, **kwargs)
     )
     env = _make_env()
     model = _ppo(env, n_steps=32)

@@ -1,6 +1,7 @@
 """
-The generalized risk map of GRPCPO (paper section IV.B-C): rank labels (eq. 12), the risk network
-h_psi (eq. 10-11), its full-batch fit (eq. 13) and the adaptive threshold (eq. 15).
+GRPCPO's generalized risk network (paper section IV.B-C): rank labels (eq. 12), the risk network
+h_psi (eq. 10-11) and its full-batch fit (eq. 13). The adaptive threshold (eq. 15) and the constraint
+that uses h_psi are in :mod:`sb3_grcpo.grpcpo.risk_constraint`, its plot in :mod:`sb3_grcpo.grpcpo.risk_plot`.
 
 Pure math on torch and numpy: nothing here knows about environments or SB3 algorithms.
 
@@ -15,24 +16,13 @@ import time
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_grcpo.common.costs import DEFAULT_COST_MEASURE
-
-__all__ = [
-    "GeneralizedRiskNetwork",
-    "RiskFitResult",
-    "adaptive_threshold_update",
-    "fit_risk_network",
-    "plot_risk_map",
-    "rank_labels",
-    "validate_threshold_bounds",
-]
+__all__ = ["GeneralizedRiskNetwork", "RiskFitResult", "fit_risk_network", "rank_labels"]
 
 
 def rank_labels(normalized_costs: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -482,102 +472,3 @@ def fit_risk_network(
         leg_scale=float(leg_scale),
         fit_seconds=fit_seconds,
     )
-
-
-def validate_threshold_bounds(delta_min: float, delta_target: float, delta_max: float, alpha: float) -> None:
-    """
-    Check the settings of eq. 15: ``0 <= delta_min <= delta_target <= delta_max <= 1`` and ``alpha >= 0``.
-
-    :raises ValueError: naming the values and the fix
-    """
-    values = f"delta_min={delta_min}, delta_target={delta_target}, delta_max={delta_max}"
-    if not (0.0 <= delta_min <= delta_target <= delta_max <= 1.0):
-        raise ValueError(
-            f"Risk thresholds must satisfy 0 <= delta_min <= delta_target <= delta_max <= 1 (percentiles), "
-            f"got {values}: reorder them or bring them into [0, 1] (defaults 0.1, 0.5, 0.9)."
-        )
-    if not alpha >= 0.0:
-        raise ValueError(
-            f"The threshold's learning rate alpha must be >= 0 (0 fixes delta_t), got alpha={alpha} (default 0.02)."
-        )
-
-
-def adaptive_threshold_update(
-    delta_t: float, risk_percentile: float, delta_target: float, alpha: float, delta_min: float, delta_max: float
-) -> float:
-    """
-    Eq. 15: ``delta_{t+1} = clip(delta_t - alpha (p_hat_t - delta_target), delta_min, delta_max)``.
-
-    An integral controller on the risk percentile: while p_hat is above delta_target the allowed
-    percentile tightens (down to delta_min), while it is below it loosens (up to delta_max).
-
-    :param delta_t: the current threshold delta_t
-    :param risk_percentile: p_hat_t, the observed risk percentile of the current policy
-    :param delta_target: delta_target
-    :param alpha: alpha, the step size
-    :param delta_min: lower clip bound
-    :param delta_max: upper clip bound
-    :return: delta_{t+1}
-    """
-    return float(np.clip(delta_t - alpha * (risk_percentile - delta_target), delta_min, delta_max))
-
-
-def plot_risk_map(
-    network: GeneralizedRiskNetwork,
-    episode_costs: np.ndarray | Sequence[float],
-    path: str | Path,
-    deltas: Sequence[float] | None = (0.1, 0.5, 0.9),
-    cost_measure: str = DEFAULT_COST_MEASURE,
-) -> Path:
-    """
-    Draw the fitted h_psi against the empirical CDF of the Phase-1 costs, to a PNG.
-
-    x: the raw reference value h_psi was fitted on (``cost_measure``: episode cost or cost rate).
-    Drawn: the step ECDF ``|{j : J_j <= x}| / N``, the rank labels of eq. 12 (``|{j : J_j < J_i}| / (N - 1)``,
-    the fit's targets) and the smooth h_psi; dashed verticals at the cost limits ``cost_quantile(delta)``
-    for each delta in ``deltas``. Uses matplotlib's Agg canvas directly, so no global backend is switched.
-
-    :param network: a fitted h_psi
-    :param episode_costs: the reference costs J_i it was fitted on
-    :param path: where to write the PNG (parent folders are created)
-    :param deltas: percentiles whose cost limits are marked (None: none)
-    :param cost_measure: "episode" or "rate": names the x axis
-    :return: the path written
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    costs = np.sort(np.asarray(episode_costs, dtype=np.float64).reshape(-1))
-    labels = rank_labels(costs)
-    n_costs = costs.shape[0]
-    span = max(costs[-1] - costs[0], float(network.sigma_ref), 1e-6)
-    grid = np.linspace(costs[0] - 0.15 * span, costs[-1] + 0.15 * span, 600)
-
-    figure = Figure(figsize=(7.0, 4.5), dpi=110)
-    FigureCanvasAgg(figure)
-    axes = figure.add_subplot(1, 1, 1)
-    ecdf_x = np.concatenate([[grid[0]], costs, [grid[-1]]])
-    ecdf_y = np.concatenate([[0.0], np.arange(1, n_costs + 1) / n_costs, [1.0]])
-    axes.step(ecdf_x, ecdf_y, where="post", color="0.5", label="empirical CDF of the reference costs")
-    axes.scatter(costs, labels, s=16, color="tab:orange", zorder=3, label="rank labels y_i (eq. 12)")
-    axes.plot(grid, network.risk_percentiles(grid), color="tab:blue", lw=2, label=r"$h_\psi$ (fitted)")
-    for delta in deltas or ():
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            limit = network.cost_quantile(float(delta))
-        if not grid[0] <= limit <= grid[-1]:  # e.g. a bracket end: say so instead of stretching the axis
-            axes.plot([], [], " ", label=f"delta={delta:g}: limit {limit:.3g}, off the plot")
-            continue
-        axes.axvline(limit, color="tab:red", ls="--", lw=1)
-        axes.annotate(f"delta={delta:g}\nd={limit:.3g}", (limit, delta), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    axes.set_xlabel("episode cost J_c" if cost_measure == "episode" else "episode cost rate J_c / length (cost per step)")
-    axes.set_ylabel("risk percentile")
-    axes.set_ylim(-0.03, 1.03)
-    statistics = f"mu_ref={float(network.mu_ref):.3g}, sigma_ref={float(network.sigma_ref):.3g}"
-    axes.set_title(f"h_psi: {statistics}, m={float(network.leg_scale):.3g}, N={n_costs}")
-    axes.legend(loc="lower right", fontsize=8)
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    return path

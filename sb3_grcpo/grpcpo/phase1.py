@@ -31,7 +31,8 @@ from sb3_grcpo.common.costs import (
     episode_cost_rates,
     read_costs,
 )
-from sb3_grcpo.common.risk import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network, plot_risk_map
+from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network
+from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
 
 __all__ = [
     "Phase1Result",

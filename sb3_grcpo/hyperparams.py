@@ -4,11 +4,11 @@ The files are RL Zoo files (``python -m rl_zoo3.train`` reads them through :mod:
 settings of the experiment runner (``sb3-grcpo``, :mod:`sb3_grcpo.experiments.config`); both find them,
 look up an env's entry and check its keys here. This module needs neither rl_zoo3 nor optuna.
 
-Where the files are (:func:`hyperparams_folder`), first match wins:
-
-1. the repository's ``hyperparams/`` beside the ``sb3_grcpo`` package (a source checkout or an editable
-   install: the files a developer edits);
-2. the copy a regular install ships in ``zoo_plugin/hyperparams/`` (``setup.py`` copies it there).
+Where the files are (:func:`hyperparams_folder`): the package data folder ``sb3_grcpo/default_hyperparams``,
+found with :mod:`importlib.resources`. In the repository it is a link to the top-level ``hyperparams/``, the
+files a developer edits; a build copies them into the package, so an installed package reads the same files
+from the same place. A folder of the user's own (the zoo's ``-conf``, the ``folder`` argument below) overrides
+them.
 
 What an entry may hold (:func:`check_hyperparameter_names`) is one list, derived from the constructors so
 that it cannot drift: the keyword arguments of ``PPO`` / ``PCPO`` / ``GRPCPO`` (``inspect.signature``,
@@ -21,14 +21,16 @@ from __future__ import annotations
 
 import ast
 import difflib
-import importlib.util
 import inspect
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+#: The package data folder of the hyperparameter files (in a checkout, a link to the top-level ``hyperparams/``).
+PACKAGE_HYPERPARAMS = "default_hyperparams"
 #: The algorithms with a hyperparameter file.
 ALGOS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
 #: Keys the zoo's ExperimentManager consumes before calling the constructor (rl_zoo3 2.9.2,
@@ -63,14 +65,18 @@ SOURCE_KEYS: dict[str, tuple[str, ...]] = {"ppo": (), "pcpo": ("source",), "grpc
 
 # ------------------------------------------------------------------------------------------ the files
 def hyperparams_folder() -> Path:
-    """The folder of ``ppo.yml``, ``pcpo.yml`` and ``grpcpo.yml`` (the precedence is in the module docstring)."""
-    repository = Path(__file__).resolve().parents[2] / "hyperparams"
-    if (repository / "grpcpo.yml").is_file():
-        return repository
-    spec = importlib.util.find_spec("zoo_plugin")  # finds the installed package without importing it
-    if spec is not None and spec.origin is not None:
-        return Path(spec.origin).parent / "hyperparams"
-    return repository
+    """The folder of the package's ``ppo.yml``, ``pcpo.yml`` and ``grpcpo.yml`` (package data, see the module
+    docstring).
+
+    :raises FileNotFoundError: when the package is installed where its data is no folder (a zip archive)
+    """
+    folder = resources.files("sb3_grcpo") / PACKAGE_HYPERPARAMS
+    if not isinstance(folder, Path):
+        raise FileNotFoundError(
+            f"sb3_grcpo's hyperparameter files are not in a folder ({folder!r}): install the package unzipped "
+            "(pip install sb3-grcpo), or pass a folder of your own."
+        )
+    return folder.resolve()  # a checkout: the repository's hyperparams/ itself, the path the zoo then prints
 
 
 def hyperparams_file(algo: str, folder: Path | None = None) -> Path:
