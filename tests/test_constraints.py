@@ -26,7 +26,7 @@ def test_quantile_form_projects_onto_the_cost_limit_delta_stands_for(fitted_netw
     # eq. 14's feasible set: h(C~(J)) <= 0.5  <=>  J <= limit (h is monotone)
     assert network.risk_percentile(limit) == pytest.approx(0.5, abs=1e-4)
     assert abs(limit - np.median(costs)) < 0.35 * costs.std()
-    lin = constraint.linearize(episode_cost=limit + 20.0, episode_length=200.0)
+    lin = constraint.linearize(measured_cost=limit + 20.0, per_step_scale=200.0)
     assert lin.b == pytest.approx(20.0 / 200.0)
     assert lin.gradient_scale == 1.0 and lin.cost_limit == pytest.approx(limit)
     assert constraint.log_values()["train/risk_cost_limit"] == pytest.approx(limit)

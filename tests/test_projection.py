@@ -88,7 +88,7 @@ def test_projection_rejects_unknown_kind_and_missing_p():
 
 def test_absolute_constraint_puts_b_on_the_per_step_scale():
     constraint = AbsoluteCostConstraint(25.0)
-    lin = constraint.linearize(episode_cost=45.0, episode_length=200.0)
+    lin = constraint.linearize(measured_cost=45.0, per_step_scale=200.0)
     assert lin.b == pytest.approx(0.1)
     assert lin.gradient_scale == 1.0
     assert per_step_violation(10.0, 25.0, 0.0) == pytest.approx(-15.0)  # T floored at one step

@@ -25,7 +25,7 @@ def register() -> None:
 
 def run_zoo_command(command: str) -> None:
     """Run the zoo's ``python -m rl_zoo3.{command}`` (``train`` or ``enjoy``, same arguments) with pcpo/grpcpo
-    registered, on one torch thread unless ``--num-threads`` says otherwise (faster on CPU, see SPEC speed facts)."""
+    registered, on one torch thread unless ``--num-threads`` says otherwise (faster on CPU for these small networks)."""
     import importlib
     import sys
 

@@ -29,10 +29,10 @@ GRPCPO_ALPHA_RANGE = (1e-3, 0.1)
 
 # PCPO:
 # - cost_limit in [5, 100] tilted steps per episode, log scale: 25 is the default; a random-init policy
-#   already sees ~17 tilted steps per episode on Walker2d (SPEC 2), so limits below ~5 are infeasible
+#   already sees ~17 tilted steps per episode on Walker2d, so limits below ~5 are infeasible
 #   from the start, and above ~100 (10% of a 1000-step episode) the constraint is rarely active.
 # - target_kl in [1e-3, 0.05], log scale: the trust region delta of PCPO's reward step. The TRPO sampler's
-#   upper end is 0.1; PCPO's projection adds up to b^2 / (2 a.p) of KL on top of it (SPEC 4), so the
+#   upper end is 0.1; PCPO's projection adds up to b^2 / (2 a.p) of KL on top of it, so the
 #   range stops at 0.05.
 PCPO_COST_LIMIT_RANGE = (5.0, 100.0)
 PCPO_TARGET_KL_RANGE = (1e-3, 0.05)

@@ -2,7 +2,7 @@
 
 Same arguments as the zoo's command. Needed only where the ``.pth`` hook is not installed (an
 editable install); with ``pip install .`` the zoo's own command works as typed.
-Uses one torch thread unless ``--num-threads`` says otherwise (faster on CPU, see SPEC speed facts).
+Uses one torch thread unless ``--num-threads`` says otherwise (faster on CPU for these small networks).
 """
 
 from __future__ import annotations

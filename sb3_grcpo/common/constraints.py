@@ -34,19 +34,23 @@ class Linearization:
 
 class CostConstraint:
     """
-    Interface of a constraint on the episode cost J_c, asked by PCPO once per update.
+    Interface of a constraint on the measured cost J_c, asked by PCPO once per update.
+
+    What J_c is depends on PCPO's ``cost_measure`` (:class:`~sb3_grcpo.common.costs.CostMeasurement`): the mean
+    episode cost ("episode", the paper's) or the rollout's cost per step ("rate"). A constraint compares it with
+    a limit in the same units.
     """
 
-    def linearize(self, episode_cost: float, episode_length: float) -> Linearization:
+    def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
         """
-        :param episode_cost: J_c(pi_k), the mean undiscounted episode cost of recent episodes
-        :param episode_length: T, the mean length of those episodes (turns a per-step gradient
-            into an episode-scale one)
+        :param measured_cost: J_c(pi_k), the cost of the current policy in the cost measure's units
+        :param per_step_scale: what turns the per-step cost gradient into the measure's scale: T, the mean
+            episode length, for "episode"; 1 for "rate"
         :return: the linearised constraint at the current policy
         """
         raise NotImplementedError
 
-    def update(self, episode_cost: float) -> None:
+    def update(self, measured_cost: float) -> None:
         """Called after each policy update (e.g. to adapt a threshold). Default: nothing."""
 
     def log_values(self) -> dict[str, float]:
@@ -61,17 +65,17 @@ class CostConstraint:
         """Restore what :meth:`state` returned."""
 
 
-def per_step_violation(episode_cost: float, cost_limit: float, episode_length: float) -> float:
+def per_step_violation(measured_cost: float, cost_limit: float, per_step_scale: float) -> float:
     """
-    ``b = (J_c - d) / T``: the episode-cost violation on the per-step scale of the cost surrogate's
-    gradient (SPEC section 4; the two public PCPO implementations mix an episode-sum b with a
-    per-step a).
+    ``b = (J_c - d) / T``: the violation on the per-step scale of the cost surrogate's gradient a, which
+    is a per-step mean (the two public PCPO implementations mix an episode-sum b with a per-step a, which
+    makes the projection ~T times too weak). Under the rate measure T = 1 and b = J_c - d.
 
-    :param episode_cost: J_c
+    :param measured_cost: J_c
     :param cost_limit: d
-    :param episode_length: T (floored at 1)
+    :param per_step_scale: T (floored at 1)
     """
-    return (episode_cost - cost_limit) / max(episode_length, 1.0)
+    return (measured_cost - cost_limit) / max(per_step_scale, 1.0)
 
 
 class AbsoluteCostConstraint(CostConstraint):
@@ -86,8 +90,8 @@ class AbsoluteCostConstraint(CostConstraint):
             raise ValueError(f"cost_limit must be a finite number >= 0, got {cost_limit!r}.")
         self.cost_limit = float(cost_limit)
 
-    def linearize(self, episode_cost: float, episode_length: float) -> Linearization:
-        return Linearization(b=per_step_violation(episode_cost, self.cost_limit, episode_length), cost_limit=self.cost_limit)
+    def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
+        return Linearization(b=per_step_violation(measured_cost, self.cost_limit, per_step_scale), cost_limit=self.cost_limit)
 
     def log_values(self) -> dict[str, float]:
         return {"train/cost_limit": self.cost_limit}

@@ -289,7 +289,7 @@ def summarize_episodes(
 #: What a constraint limits: the mean episode cost ("episode", the paper's J_c) or the mean cost per step ("rate").
 COST_MEASURES = ("episode", "rate")
 #: The package's default measure: the rate, which a policy cannot meet by ending its episodes sooner (the
-#: robustness study of issue 11, ``benchmarks/results/robustness/``); "episode" is the papers' form.
+#: robustness study, ``benchmarks/results/robustness/``); "episode" is the papers' form.
 DEFAULT_COST_MEASURE = "rate"
 
 

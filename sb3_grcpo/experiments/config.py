@@ -37,7 +37,7 @@ ABLATION_ARMS: dict[str, str] = {
     "grpcpo_chain": "GRPCPO with risk_linearization='chain' (literal eq. 14 linearisation)",
     "pcpo_source_quantile": "PCPO from the source, cost_limit = the reference cost quantile at delta_target",
 }
-#: The cost-measure study (issue 11): GRPCPO and PCPO from the source at the reference quantile with each
+#: The cost-measure study: GRPCPO and PCPO from the source at the reference quantile with each
 #: cost measure ("episode": the mean episode cost, the paper's; "rate": the mean cost per step), and PCPO from
 #: scratch with the rate measure (``pcpo`` is it with the episode measure). The episode-measure arms are the
 #: ablation's cells (the same train/ folders).

@@ -8,8 +8,21 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from sb3_grcpo.common.constraints import CostConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.grpcpo.phase1 import Phase1Result, ReferenceCostCallback, ReferenceLearner, restart_rollouts
-from sb3_grcpo.grpcpo.risk_constraint import RISK_LINEARIZATIONS, GaussianRiskMap, GeneralizedRiskConstraint
+from sb3_grcpo.grpcpo.phase1 import (
+    DEFAULT_N_REFERENCE_EPISODES,
+    Phase1Result,
+    ReferenceCostCallback,
+    ReferenceLearner,
+    check_n_reference_episodes,
+    restart_rollouts,
+)
+from sb3_grcpo.grpcpo.risk_constraint import (
+    DEFAULT_ALPHA,
+    DEFAULT_DELTAS,
+    RISK_LINEARIZATIONS,
+    GaussianRiskMap,
+    GeneralizedRiskConstraint,
+)
 from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork
 from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
 from sb3_grcpo.pcpo.pcpo import PCPO
@@ -76,12 +89,12 @@ class GRPCPO(PCPO, ReferenceLearner):
         source: str | Path | None = None,
         vec_normalize_path: str | Path | None = None,
         reference_source: str | Path | None = None,
-        delta_target: float = 0.5,
-        alpha: float = 0.02,
-        delta_min: float = 0.1,
-        delta_max: float = 0.9,
-        n_reference_episodes: int = 30,
-        risk_linearization: str = "quantile",
+        delta_target: float = DEFAULT_DELTAS["delta_target"],
+        alpha: float = DEFAULT_ALPHA,
+        delta_min: float = DEFAULT_DELTAS["delta_min"],
+        delta_max: float = DEFAULT_DELTAS["delta_max"],
+        n_reference_episodes: int = DEFAULT_N_REFERENCE_EPISODES,
+        risk_linearization: str = RISK_LINEARIZATIONS[0],
         use_risk_network: bool = True,
         adaptive_threshold: bool = True,
         warm_start_cost_critic: bool = True,
@@ -90,10 +103,6 @@ class GRPCPO(PCPO, ReferenceLearner):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        if risk_linearization not in RISK_LINEARIZATIONS:
-            raise ValueError(f"Unknown risk_linearization {risk_linearization!r}: use 'quantile' (default) or 'chain'.")
-        if n_reference_episodes < 2:
-            raise ValueError(f"n_reference_episodes must be >= 2 (a std needs two episodes), got {n_reference_episodes}.")
         if source is not None and reference_source is not None and str(source) != str(reference_source):
             raise ValueError(
                 f"source={str(source)!r} and reference_source={str(reference_source)!r} differ: the env carries one "
@@ -105,7 +114,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.alpha = alpha
         self.delta_min = delta_min
         self.delta_max = delta_max
-        self.n_reference_episodes = n_reference_episodes
+        self.n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
         self.risk_linearization = risk_linearization
         self.use_risk_network = use_risk_network
         self.adaptive_threshold = adaptive_threshold

@@ -31,6 +31,7 @@ from sb3_grcpo.common.costs import (
     episode_cost_rates,
     read_costs,
 )
+from sb3_grcpo.grpcpo.risk_constraint import DEFAULT_DELTAS
 from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network
 from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
 
@@ -48,7 +49,17 @@ __all__ = [
 Observation = np.ndarray | dict[str, np.ndarray]
 
 # The thresholds whose cost limits Phase 1 reports unless it is given others (GRPCPO passes its own).
-DEFAULT_DELTAS = {"delta_min": 0.1, "delta_target": 0.5, "delta_max": 0.9}
+#: N, the Phase-1 episodes GRPCPO measures by default.
+DEFAULT_N_REFERENCE_EPISODES = 30
+
+
+def check_n_reference_episodes(n_reference_episodes: int) -> int:
+    """:return: N as an int. :raises ValueError: unless N is an integer >= 2 (a std needs two episodes)."""
+    if int(n_reference_episodes) != n_reference_episodes or n_reference_episodes < 2:
+        raise ValueError(
+            f"n_reference_episodes must be an integer >= 2 (a std needs two episodes), got {n_reference_episodes}."
+        )
+    return int(n_reference_episodes)
 
 
 @dataclass
@@ -157,7 +168,7 @@ class Phase1Result:
     leg_scale: float
     cost_limits: dict[str, float]
     deltas: dict[str, float]
-    cost_measure: str = "episode"
+    cost_measure: str = DEFAULT_COST_MEASURE
 
     @property
     def reference_values(self) -> np.ndarray:
@@ -314,7 +325,7 @@ def leg_scale_from_env(env: VecEnv) -> float | None:
 def run_reference_phase(
     policy: Any,
     env: VecEnv,
-    n_reference_episodes: int = 30,
+    n_reference_episodes: int = DEFAULT_N_REFERENCE_EPISODES,
     leg_scale: float = 1.0,
     deltas: dict[str, float] | None = None,
     risk_network_kwargs: dict[str, Any] | None = None,
@@ -339,10 +350,7 @@ def run_reference_phase(
     :param cost_measure: "episode" or "rate": the reference distribution h_psi is fitted on
     :return: rollouts, fit, network and cost limits
     """
-    if int(n_reference_episodes) != n_reference_episodes or n_reference_episodes < 2:
-        raise ValueError(
-            f"n_reference_episodes must be an integer >= 2 (a std needs two episodes), got {n_reference_episodes}."
-        )
+    n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
     check_cost_measure(cost_measure)
     deltas = dict(DEFAULT_DELTAS if deltas is None else deltas)
     rollouts = collect_reference_episodes(
@@ -453,7 +461,7 @@ class ReferenceCostCallback(BaseCallback):
 
     def __init__(
         self,
-        n_reference_episodes: int = 30,
+        n_reference_episodes: int = DEFAULT_N_REFERENCE_EPISODES,
         reference_policy: Any = None,
         leg_scale: float | None = None,
         risk_network_kwargs: dict[str, Any] | None = None,
@@ -466,13 +474,9 @@ class ReferenceCostCallback(BaseCallback):
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
-        if int(n_reference_episodes) != n_reference_episodes or n_reference_episodes < 2:
-            raise ValueError(
-                f"n_reference_episodes must be an integer >= 2 (a std needs two episodes), got {n_reference_episodes}."
-            )
         if leg_scale is not None and not math.isfinite(float(leg_scale)):
             raise ValueError(f"leg_scale must be a finite number or None, got {leg_scale}.")
-        self.n_reference_episodes = int(n_reference_episodes)
+        self.n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
         self.reference_policy = reference_policy
         self.leg_scale = leg_scale
         self.risk_network_kwargs = risk_network_kwargs

@@ -11,6 +11,10 @@ import numpy as np
 
 from sb3_grcpo.common.constraints import CostConstraint, Linearization, per_step_violation
 
+#: The thresholds' defaults (the paper's): delta_min, delta_target, delta_max, and eq. 15's learning rate alpha.
+DEFAULT_DELTAS: dict[str, float] = {"delta_min": 0.1, "delta_target": 0.5, "delta_max": 0.9}
+DEFAULT_ALPHA = 0.02
+
 
 def validate_threshold_bounds(delta_min: float, delta_target: float, delta_max: float, alpha: float) -> None:
     """
@@ -54,13 +58,14 @@ RISK_LINEARIZATIONS = ("quantile", "chain")
 
 
 class RiskMap(Protocol):
-    """A monotone map from an episode cost J_c to a risk percentile p_hat, with its inverse and slope."""
+    """A monotone map from a measured cost J_c (an episode cost or a cost rate) to a risk percentile p_hat, with
+    its inverse and slope."""
 
-    def risk_percentile(self, episode_cost: float) -> float: ...
+    def risk_percentile(self, measured_cost: float) -> float: ...
 
     def cost_quantile(self, percentile: float) -> float: ...
 
-    def risk_gradient(self, episode_cost: float) -> float: ...
+    def risk_gradient(self, measured_cost: float) -> float: ...
 
 
 class GaussianRiskMap:
@@ -79,15 +84,15 @@ class GaussianRiskMap:
         self.sigma_ref = float(sigma_ref)
         self._normal = NormalDist()
 
-    def risk_percentile(self, episode_cost: float) -> float:
-        return self._normal.cdf((episode_cost - self.mu_ref) / self.sigma_ref)
+    def risk_percentile(self, measured_cost: float) -> float:
+        return self._normal.cdf((measured_cost - self.mu_ref) / self.sigma_ref)
 
     def cost_quantile(self, percentile: float) -> float:
         clipped = min(max(percentile, 1e-6), 1.0 - 1e-6)
         return self.mu_ref + self.sigma_ref * self._normal.inv_cdf(clipped)
 
-    def risk_gradient(self, episode_cost: float) -> float:
-        return self._normal.pdf((episode_cost - self.mu_ref) / self.sigma_ref) / self.sigma_ref
+    def risk_gradient(self, measured_cost: float) -> float:
+        return self._normal.pdf((measured_cost - self.mu_ref) / self.sigma_ref) / self.sigma_ref
 
 
 class GeneralizedRiskConstraint(CostConstraint):
@@ -124,16 +129,19 @@ class GeneralizedRiskConstraint(CostConstraint):
     def __init__(
         self,
         risk_map: RiskMap,
-        delta_target: float = 0.5,
-        alpha: float = 0.02,
-        delta_min: float = 0.1,
-        delta_max: float = 0.9,
+        delta_target: float = DEFAULT_DELTAS["delta_target"],
+        alpha: float = DEFAULT_ALPHA,
+        delta_min: float = DEFAULT_DELTAS["delta_min"],
+        delta_max: float = DEFAULT_DELTAS["delta_max"],
         linearization: str = "quantile",
         adaptive: bool = True,
         min_slope: float = 1e-3,
     ):
         if linearization not in RISK_LINEARIZATIONS:
-            raise ValueError(f"Unknown risk_linearization {linearization!r}: use 'quantile' (default) or 'chain'.")
+            raise ValueError(
+                f"Unknown risk_linearization {linearization!r}: use one of {list(RISK_LINEARIZATIONS)} (default "
+                f"{RISK_LINEARIZATIONS[0]!r})."
+            )
         validate_threshold_bounds(delta_min, delta_target, delta_max, alpha)
         self.risk_map = risk_map
         self.delta_target = delta_target
@@ -147,8 +155,8 @@ class GeneralizedRiskConstraint(CostConstraint):
         self.n_recoveries = 0
         self._last: dict[str, float] = {}
 
-    def linearize(self, episode_cost: float, episode_length: float) -> Linearization:
-        risk_percentile = self.risk_map.risk_percentile(episode_cost)
+    def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
+        risk_percentile = self.risk_map.risk_percentile(measured_cost)
         risk_cost_limit = self.risk_map.cost_quantile(self.delta_t)
         self._last = {
             "train/risk_percentile": risk_percentile,
@@ -157,26 +165,26 @@ class GeneralizedRiskConstraint(CostConstraint):
         }
         if self.linearization == "quantile":
             return Linearization(
-                b=per_step_violation(episode_cost, risk_cost_limit, episode_length), cost_limit=risk_cost_limit
+                b=per_step_violation(measured_cost, risk_cost_limit, per_step_scale), cost_limit=risk_cost_limit
             )
-        slope = self.risk_map.risk_gradient(episode_cost)  # dp_hat / dJ_c
+        slope = self.risk_map.risk_gradient(measured_cost)  # dp_hat / dJ_c
         b = risk_percentile - self.delta_t
         sigma = getattr(self.risk_map, "sigma_ref", 1.0)
         flat = slope * float(sigma) < self.min_slope
         self._last["train/risk_slope"] = slope
         # the cost the first-order model puts at p_hat = delta_t; meaningless where h_psi is flat
-        self._last["train/risk_implied_target"] = math.nan if flat else episode_cost - b / slope
+        self._last["train/risk_implied_target"] = math.nan if flat else measured_cost - b / slope
         if flat and b > 0:
             self.n_recoveries += 1
         self._last["train/risk_recoveries"] = float(self.n_recoveries)
         return Linearization(
-            b=b, gradient_scale=slope * max(episode_length, 1.0), cost_limit=risk_cost_limit, recovery=flat and b > 0
+            b=b, gradient_scale=slope * max(per_step_scale, 1.0), cost_limit=risk_cost_limit, recovery=flat and b > 0
         )
 
-    def update(self, episode_cost: float) -> None:
+    def update(self, measured_cost: float) -> None:
         if not self.adaptive:
             return
-        risk_percentile = self._last.get("train/risk_percentile", self.risk_map.risk_percentile(episode_cost))
+        risk_percentile = self._last.get("train/risk_percentile", self.risk_map.risk_percentile(measured_cost))
         self.delta_t = adaptive_threshold_update(
             self.delta_t, risk_percentile, self.delta_target, self.alpha, self.delta_min, self.delta_max
         )

@@ -168,9 +168,9 @@ class GeneralizedRiskNetwork(nn.Module):
     def _tensor(self, values: float | np.ndarray | Sequence[float]) -> th.Tensor:
         return th.as_tensor(np.asarray(values, dtype=np.float64), dtype=self.mu_ref.dtype, device=self.mu_ref.device)
 
-    def normalize_cost(self, episode_cost: float | np.ndarray) -> np.ndarray | float:
+    def normalize_cost(self, cost: float | np.ndarray) -> np.ndarray | float:
         """C~ = (J_c - mu_ref) / sigma_ref (eq. 9) with the fitted statistics."""
-        return (episode_cost - float(self.mu_ref)) / float(self.sigma_ref)
+        return (cost - float(self.mu_ref)) / float(self.sigma_ref)
 
     def percentiles_of_normalized(self, normalized_costs: np.ndarray | Sequence[float]) -> np.ndarray:
         """h_psi(C~, mu_ref, sigma_ref, m) for an array of normalised costs, with the stored context."""
@@ -183,26 +183,26 @@ class GeneralizedRiskNetwork(nn.Module):
         self._check_fitted()
         return self.percentiles_of_normalized(self.normalize_cost(np.asarray(episode_costs, dtype=np.float64)))
 
-    def risk_percentile(self, episode_cost: float) -> float:
+    def risk_percentile(self, cost: float) -> float:
         """
         p_hat = h_psi((J_c - mu_ref) / sigma_ref, mu_ref, sigma_ref, m) for one raw episode cost.
 
-        :param episode_cost: J_c, an (undiscounted) episode cost
+        :param cost: J_c, in the units h_psi was fitted on (an undiscounted episode cost or a cost rate)
         :return: the risk percentile in [0, 1]
         """
-        return float(self.risk_percentiles([float(episode_cost)])[0])
+        return float(self.risk_percentiles([float(cost)])[0])
 
-    def risk_gradient(self, episode_cost: float) -> float:
+    def risk_gradient(self, cost: float) -> float:
         """
-        d p_hat / d J_c = h_psi'(C~) / sigma_ref at ``episode_cost``, by autograd (the factor of
+        d p_hat / d J_c = h_psi'(C~) / sigma_ref at ``cost``, by autograd (the factor of
         the "chain" linearisation).
 
-        :param episode_cost: J_c
+        :param cost: J_c
         :return: the slope of the risk percentile per unit of episode cost (>= 0)
         """
         self._check_fitted()
         with th.enable_grad():
-            cost = self._tensor([float(episode_cost)]).requires_grad_(True)
+            cost = self._tensor([float(cost)]).requires_grad_(True)
             normalized = (cost - self.mu_ref) / self.sigma_ref
             percentile = self(self._inputs_from_normalized(normalized)).sum()
             (gradient,) = th.autograd.grad(percentile, cost)
