@@ -8,28 +8,63 @@ statistics are :func:`~sb3_grcpo.common.costs.summarize_episodes`'.
 - :func:`evaluate_with_cost`: one evaluation, its statistics.
 - :class:`CostEvalCallback`: SB3's ``EvalCallback`` with the same cost statistics at every evaluation
   (the one cost-aware evaluation callback: the experiment runner and the zoo plugin use it).
+- :func:`make_eval_env`: the one builder of an evaluation env with its frozen VecNormalize.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     VecEnv,
     VecNormalize,
+    sync_envs_normalization,
     unwrap_vec_wrapper,
 )
 
 from sb3_grcpo.common.buffers import CostRolloutBuffer
 from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, summarize_episodes
 
-__all__ = ["CostEvalCallback", "evaluate_with_cost", "summarize_episodes"]
+__all__ = ["CostEvalCallback", "evaluate_with_cost", "make_eval_env", "summarize_episodes"]
+
+
+def make_eval_env(
+    env_id: str,
+    seed: int,
+    normalization: VecNormalize | str | Path | None = None,
+    norm_reward: bool = False,
+) -> VecEnv:
+    """
+    One Monitor-wrapped env (``make_vec_env``, seeded) for evaluation, with a frozen VecNormalize when the
+    policy saw normalised observations.
+
+    :param env_id: the env id
+    :param seed: the env's seed
+    :param normalization: where the observation statistics come from: a training env's VecNormalize (a new
+        frozen wrapper with a copy of its statistics; an ``EvalCallback`` syncs them again before each
+        evaluation), a saved ``vecnormalize.pkl`` (loaded, then frozen), or None (no VecNormalize)
+    :param norm_reward: keep normalising rewards (what a rollout that trains on them needs); evaluation
+        reports raw rewards either way (Monitor's)
+    :return: the VecEnv
+    """
+    venv: VecEnv = make_vec_env(env_id, n_envs=1, seed=seed)
+    if normalization is None:
+        return venv
+    if isinstance(normalization, VecNormalize):
+        frozen = VecNormalize(venv, training=False, norm_reward=norm_reward)
+        sync_envs_normalization(normalization, frozen)
+        return frozen
+    loaded = VecNormalize.load(str(normalization), venv)
+    loaded.training, loaded.norm_reward = False, norm_reward
+    return loaded
 
 
 class _CostRecorder:

@@ -56,7 +56,7 @@ ZOO_ARGUMENTS: dict[str, str] = {
     "verbose": "--verbose",
     "device": "--device",
 }
-#: Keys of the ``-optimize`` objective (:class:`zoo_plugin.callbacks.CostObjective`) -> its field names.
+#: Keys of the ``-optimize`` objective (:class:`zoo_plugin.tuning.CostObjective`) -> its field names.
 TUNING_KEYS: dict[str, str] = {"tuning_cost_budget": "cost_budget", "tuning_cost_penalty": "cost_penalty"}
 #: Checkpoint hyperparameters: PCPO may fine-tune a ``source``; GRPCPO needs one (or a ``reference_source``
 #: alone, the random-initialisation ablation).
@@ -115,16 +115,21 @@ def read_entry(algo: str, env_id: str, folder: Path | None = None) -> dict[str, 
 
 # ------------------------------------------------------------------------------------------ accepted keys
 def algo_class(algo: str) -> type:
-    """``ppo`` -> ``PPO``, ``pcpo`` -> :class:`~sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`~sb3_grcpo.GRPCPO`."""
+    """``ppo`` -> ``PPO``, ``trpo`` -> sb3-contrib's ``TRPO`` (PCPO's unconstrained peer, which has no file of
+    its own), ``pcpo`` -> :class:`~sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`~sb3_grcpo.GRPCPO`."""
     if algo == "ppo":
         from stable_baselines3 import PPO
 
         return PPO
+    if algo == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO
     from sb3_grcpo import GRPCPO, PCPO
 
     classes: dict[str, type] = {"pcpo": PCPO, "grpcpo": GRPCPO}
     if algo not in classes:
-        raise ValueError(f"Unknown algorithm {algo!r}: use one of {list(ALGOS)}.")
+        raise ValueError(f"Unknown algorithm {algo!r}: use one of {[*ALGOS, 'trpo']}.")
     return classes[algo]
 
 

@@ -22,12 +22,13 @@ import pytest
 import yaml
 from filelock import FileLock, Timeout
 
-from sb3_grcpo.experiments.cells import LOCK_FILE, Cell, Experiment, claim_cell, is_finished, source_cell, train_cell
+from sb3_grcpo.experiments.cells import LOCK_FILE, Cell, Experiment, is_finished, source_cell, train_cell
 from sb3_grcpo.experiments.cli import main
 from sb3_grcpo.experiments.config import method_settings, parse_overrides
 from sb3_grcpo.experiments.grid import run_worker, study_name
 from sb3_grcpo.experiments.report import format_mean_std
 from sb3_grcpo.experiments.report.tables import ablation_cells
+from sb3_grcpo.experiments.run import claim_cell
 from sb3_grcpo.hyperparams import safe_eval_kwargs
 from sb3_grcpo.optuna_storage import make_storage
 
@@ -116,7 +117,7 @@ def test_pcpo_at_the_reference_quantile_takes_the_grpcpo_cells_limit(results):
 
 
 def test_an_arms_result_records_its_own_switch(results):
-    from sb3_grcpo.experiments.cells import build_model
+    from sb3_grcpo.experiments.models import build_model
 
     root, _, _ = results
     experiment = Experiment(str(root), overrides=parse_overrides(["n_steps=256"]))
@@ -269,7 +270,7 @@ KILLED_WORKER = """
 import sys, time
 from pathlib import Path
 import optuna
-from sb3_grcpo.experiments.cells import claim_cell
+from sb3_grcpo.experiments.run import claim_cell
 from sb3_grcpo.experiments.grid import study_name
 from sb3_grcpo.optuna_storage import make_storage
 root, ids = Path(sys.argv[1]), sys.argv[2].split(",")
@@ -444,7 +445,8 @@ def test_cells_report_the_cost_rate_beside_the_episode_cost(measure_results):
 
 
 def test_a_source_quantile_arm_refuses_a_grpcpo_cell_of_the_other_measure(tmp_path):
-    from sb3_grcpo.experiments.cells import source_quantile_limit, write_json
+    from sb3_grcpo.experiments.files import write_json
+    from sb3_grcpo.experiments.models import source_quantile_limit
 
     experiment = Experiment(str(tmp_path))
     reference = tmp_path / train_cell(ENV, "grpcpo_rate", 0) / "result.json"

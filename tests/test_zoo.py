@@ -32,7 +32,7 @@ from sb3_grcpo.common.source import resolve_source as resolve_checkpoint
 from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS
 from sb3_grcpo.envs.registration import source_env_id
 from sb3_grcpo.hyperparams import check_hyperparameter_names
-from zoo_plugin import callbacks, plot_cost, registration, samplers
+from zoo_plugin import plot_cost, registration, samplers, tuning
 from zoo_plugin.errors import ZooConfigError
 from zoo_plugin.sources import resolve_source
 
@@ -282,7 +282,7 @@ def test_prepare_resolves_source_before_the_model_and_checks_normalisation(tmp_p
     assert (
         hyperparams["vec_normalize_path"] == saved["vec_normalize_path"] == str(run_folder / "HopperTilt-v4/vecnormalize.pkl")
     )
-    assert "tuning_cost_budget" not in hyperparams and objective == callbacks.CostObjective(cost_budget=5.0)
+    assert "tuning_cost_budget" not in hyperparams and objective == tuning.CostObjective(cost_budget=5.0)
     assert list(saved) == sorted(saved)  # config.yml stays sorted, with the concrete paths
     with pytest.raises(ZooConfigError, match=r"`normalize: False`.*normalize:True"):
         registration.prepare(manager, {"source": str(run_folder), "normalize": False, "n_timesteps": 1}, {})
@@ -376,11 +376,11 @@ def test_reading_hyperparameters_uses_ours_unless_conf_and_binds_the_cost_callba
     pcpo = manager("pcpo", "HopperShortLeg-v4", hyperparams={"tuning_cost_budget": 3.0})
     hyperparams, _ = pcpo.read_hyperparameters()
     assert pcpo.config == str(REPO / "hyperparams/pcpo.yml") and "tuning_cost_budget" not in hyperparams
-    assert exp_manager.EvalCallback is callbacks.CostEvalCallback
+    assert exp_manager.EvalCallback is tuning.CostEvalCallback
     study = optuna.create_study(direction="maximize")
     trial_callback = exp_manager.TrialEvalCallback(_eval_env(tmp_path), study.ask(), eval_freq=1)
-    assert isinstance(trial_callback, callbacks.CostTrialEvalCallback)
-    assert trial_callback.objective == callbacks.CostObjective(cost_budget=3.0)  # this run's, bound by the read
+    assert isinstance(trial_callback, tuning.CostTrialEvalCallback)
+    assert trial_callback.objective == tuning.CostObjective(cost_budget=3.0)  # this run's, bound by the read
 
     ours = manager("ppo", "HopperTilt-v4")  # the source policies: our ppo.yml
     ours.read_hyperparameters()
@@ -426,7 +426,7 @@ def test_zoo_plugin_has_no_import_cycle():
     def reaches(start: str, target: str, seen: set[str]) -> bool:
         return any(n == target or (n not in seen and reaches(n, target, seen | {n})) for n in imports[start])
 
-    assert imports["registration"] >= {"callbacks", "sources", "samplers", "errors"}  # the parse sees them
+    assert imports["registration"] >= {"tuning", "sources", "samplers", "errors"}  # the parse sees them
     assert [name for name in modules if reaches(name, name, set())] == []
 
 
@@ -446,11 +446,11 @@ def test_samplers_draw_within_the_documented_ranges_under_constructor_names():
 
 
 def test_cost_objective_penalises_only_the_cost_above_the_budget():
-    objective = callbacks.CostObjective(cost_budget=25.0, cost_penalty=10.0)
+    objective = tuning.CostObjective(cost_budget=25.0, cost_penalty=10.0)
     assert objective.score(1000.0, 20.0) == 1000.0
     assert objective.score(1000.0, 35.0) == 900.0
     with pytest.raises(ValueError, match="tuning_cost_budget"):
-        callbacks.CostObjective(cost_budget=-1.0)
+        tuning.CostObjective(cost_budget=-1.0)
 
 
 def _eval_env(tmp_path: Path):
@@ -472,7 +472,7 @@ def test_cost_eval_callback_sums_info_cost_per_episode_like_the_monitor(tmp_path
     eval_env = _eval_env(tmp_path)
     model = PPO("MlpPolicy", gym.make("HopperShortLeg-v4"), n_steps=64, batch_size=32, seed=0, policy_kwargs={"net_arch": [8]})
     model.set_logger(configure(None, []))
-    callback = callbacks.CostEvalCallback(
+    callback = tuning.CostEvalCallback(
         eval_env, n_eval_episodes=4, eval_freq=1, log_path=str(tmp_path), deterministic=False
     )
     callback.init_callback(model)
@@ -500,8 +500,8 @@ def test_trial_callback_scores_pcpo_by_the_penalised_objective_and_stores_user_a
         "MlpPolicy", gym.make("HopperShortLeg-v4"), n_steps=64, batch_size=32, seed=0, policy_kwargs={"net_arch": [8]}
     )
     model.set_logger(configure(None, []))
-    objective = callbacks.CostObjective(cost_budget=0.0, cost_penalty=10.0)
-    callback = callbacks.CostTrialEvalCallback(
+    objective = tuning.CostObjective(cost_budget=0.0, cost_penalty=10.0)
+    callback = tuning.CostTrialEvalCallback(
         _eval_env(tmp_path), trial, n_eval_episodes=3, eval_freq=1, deterministic=False, objective=objective
     )
     callback.init_callback(model)

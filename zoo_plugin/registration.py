@@ -16,7 +16,7 @@ The patches, each standing in for one zoo function (tests/test_zoo.py covers 1-3
    on this package's env ids) read this package's files (:func:`sb3_grcpo.hyperparams.hyperparams_folder`).
    After it, before any model or env is built: the keys of pcpo/grpcpo are checked against the constructor,
    ``source`` / ``reference_source`` are resolved to concrete checkpoints (:mod:`zoo_plugin.sources`), and
-   the ``tuning_*`` keys become the run's :class:`~zoo_plugin.callbacks.CostObjective`.
+   the ``tuning_*`` keys become the run's :class:`~zoo_plugin.tuning.CostObjective`.
 2. ``rl_zoo3.exp_manager.EvalCallback`` / ``TrialEvalCallback``, the module names that
    ``ExperimentManager.create_callbacks`` and ``ExperimentManager.objective`` build their evaluation
    callbacks from, are bound to the cost-aware ones (:func:`install_callbacks`) when a manager reads its
@@ -95,8 +95,8 @@ def check_entry(manager: Any) -> None:
 
 
 def cost_objective(hyperparams: dict[str, Any]) -> Any:
-    """Take the ``tuning_*`` keys out of ``hyperparams``: the run's :class:`~zoo_plugin.callbacks.CostObjective`."""
-    from zoo_plugin.callbacks import CostObjective
+    """Take the ``tuning_*`` keys out of ``hyperparams``: the run's :class:`~zoo_plugin.tuning.CostObjective`."""
+    from zoo_plugin.tuning import CostObjective
 
     fields = {TUNING_KEYS[key]: float(hyperparams.pop(key)) for key in list(hyperparams) if key in TUNING_KEYS}
     try:
@@ -159,7 +159,7 @@ def resolve_sources(manager: Any, hyperparams: dict[str, Any], saved_hyperparams
 def prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any]) -> Any:
     """What the plugin does with the hyperparameters the zoo read, before any model or env is built.
 
-    :return: the run's :class:`~zoo_plugin.callbacks.CostObjective` (the ``tuning_*`` keys, taken out)
+    :return: the run's :class:`~zoo_plugin.tuning.CostObjective` (the ``tuning_*`` keys, taken out)
     :raises ZooConfigError: on an unknown key, a missing or mismatched source, a bad objective
     """
     objective = cost_objective(hyperparams)
@@ -173,11 +173,11 @@ def prepare(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[s
 
 
 def install_callbacks(objective: Any) -> None:
-    """Patch 2 (module docstring): ``rl_zoo3.exp_manager.EvalCallback`` -> :class:`~zoo_plugin.callbacks.CostEvalCallback`,
-    ``TrialEvalCallback`` -> :class:`~zoo_plugin.callbacks.CostTrialEvalCallback` bound to ``objective``."""
+    """Patch 2 (module docstring): ``rl_zoo3.exp_manager.EvalCallback`` -> :class:`~zoo_plugin.tuning.CostEvalCallback`,
+    ``TrialEvalCallback`` -> :class:`~zoo_plugin.tuning.CostTrialEvalCallback` bound to ``objective``."""
     import rl_zoo3.exp_manager as exp_manager
 
-    from zoo_plugin.callbacks import CostEvalCallback, CostTrialEvalCallback
+    from zoo_plugin.tuning import CostEvalCallback, CostTrialEvalCallback
 
     exp_manager.EvalCallback = CostEvalCallback  # type: ignore[misc]
     exp_manager.TrialEvalCallback = functools.partial(CostTrialEvalCallback, objective=objective)  # type: ignore[misc]

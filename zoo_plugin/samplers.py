@@ -5,7 +5,7 @@ tune only what the constrained methods add; everything else comes from the algo'
 (the paper's settings). The parameters are stored under their constructor names, so the
 converters (``--trial-id`` / loading the best trial) are the identity.
 
-How trials are scored (return and safety) is :class:`zoo_plugin.callbacks.CostTrialEvalCallback`'s
+How trials are scored (return and safety) is :class:`zoo_plugin.tuning.CostTrialEvalCallback`'s
 job, not the sampler's.
 """
 

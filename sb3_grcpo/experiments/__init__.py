@@ -1,7 +1,8 @@
 """The paper's evaluation (section V) as resumable, gridded stages: ``sb3-grcpo`` / ``python -m sb3_grcpo.experiments``.
 
-See :mod:`sb3_grcpo.experiments.cli` for the commands, :mod:`~sb3_grcpo.experiments.cells` for what a
-cell is and where its files go, :mod:`~sb3_grcpo.experiments.grid` for the Optuna grid engine and
+See :mod:`sb3_grcpo.experiments.cli` for the commands, :mod:`~sb3_grcpo.experiments.arms` for what each
+arm trains, :mod:`~sb3_grcpo.experiments.cells` for what a cell is and where its files go,
+:mod:`~sb3_grcpo.experiments.grid` for the Optuna grid engine and
 :mod:`~sb3_grcpo.experiments.report` for the tables and figures.
 
 The runner needs the ``experiments`` extra (optuna, pandas, filelock, matplotlib, ...), which a core install
@@ -44,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 #: Names this package exports from its modules, imported on first use (they need the extra).
-_LAZY_EXPORTS = {"Experiment": "sb3_grcpo.experiments.cells", "run_cell": "sb3_grcpo.experiments.cells"}
+_LAZY_EXPORTS = {"Experiment": "sb3_grcpo.experiments.cells", "run_cell": "sb3_grcpo.experiments.run"}
 
 
 def __getattr__(name: str) -> Any:

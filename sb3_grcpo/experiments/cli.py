@@ -7,10 +7,12 @@ Subcommands::
     sb3-grcpo compare    # PPO / PCPO from scratch, GRPCPO from the source (Fig. 2, 3)
     sb3-grcpo ablate     # the three ablations + PCPO at the reference quantile + the chain form (Fig. 4)
     sb3-grcpo measure    # the cost measures: GRPCPO / PCPO from the source with each, PCPO from scratch with the rate
+    sb3-grcpo robust     # PCPO across seeds beside the unconstrained TRPO (HopperLongLeg-v4)
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
 
-Every stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
+The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`). Every
+stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
 workers on one study in ``--storage`` (default: a JournalFileStorage file in the results folder; an
 RDB URL lets workers on other machines join). Finished cells are kept on disk and skipped.
 """
@@ -24,37 +26,21 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from sb3_grcpo.experiments.cells import (
-    Cell,
-    Experiment,
-    check_cell_budget,
-    is_finished,
-    quiet_warnings,
-    run_cell,
-    source_cell,
-    source_dir,
-    train_cell,
-    zero_shot_cell,
-)
+from sb3_grcpo.envs.registration import SOURCE_VARIANT, env_id
+from sb3_grcpo.experiments.arms import ARMS, DEPENDENT_ARMS, PAPER_COMPARE_METHODS, STUDIES, Study
+from sb3_grcpo.experiments.cells import Cell, Experiment, is_finished, source_cell, source_dir, train_cell, zero_shot_cell
 from sb3_grcpo.experiments.config import (
-    ABLATION_ARMS,
-    COMPARE_METHODS,
-    COST_MEASURE_ARMS,
-    DEFAULT_COMPARE_METHODS,
-    DEPENDENT_ARMS,
-    FROM_SCRATCH_METHODS,
-    PAPER_COMPARE_METHODS,
-    SOURCE_VARIANT,
     VARIANTS,
     check_methods,
     check_robots,
     check_seeds,
     check_variants,
-    env_id,
     parse_overrides,
 )
 from sb3_grcpo.experiments.grid import run_grid, storage_spec
 from sb3_grcpo.experiments.manifest import check_manifest
+from sb3_grcpo.experiments.models import check_cell_budget
+from sb3_grcpo.experiments.run import quiet_warnings, run_cell
 
 #: The pipeline's defaults: measured to finish in about 15 min on 2 busy cores (see the README).
 PIPELINE_SOURCE_BUDGET = 150_000
@@ -113,6 +99,29 @@ def _common(
     )
 
 
+#: One line per study command.
+STUDY_HELP: dict[str, str] = {
+    "compare": "PPO / PCPO from scratch and GRPCPO from the source, per variant and seed",
+    "ablate": "ablations on one variant (default HopperLongLeg-v4)",
+    "measure": "the cost measures (episode cost vs cost per step) per variant and seed",
+    "robust": "PCPO across seeds beside the unconstrained TRPO with the same settings (default HopperLongLeg-v4)",
+}
+
+
+def _study_description(study: Study) -> str:
+    """The arms of a study, one line each, for its ``--help``."""
+    lines = "; ".join(f"{name}: {text}" for name, text in study.describe().items())
+    notes = (
+        f" The package's defaults use the rate measure; the paper's episode form: {' '.join(PAPER_COMPARE_METHODS)}."
+        if study.name == "compare"
+        else ""
+    )
+    return (
+        f"{STUDY_HELP[study.name]}. Arms: {lines}.{notes} Arms share their cells across studies; an arm whose limit is "
+        "a GRPCPO cell's reference quantile runs after that cell."
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-grcpo", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -123,32 +132,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("zero-shot", help="evaluate each source unchanged on every variant (Table I)")
     _common(p, None, "unused (zero-shot trains nothing)")
 
-    p = sub.add_parser("compare", help="PPO / PCPO from scratch and GRPCPO from the source, per variant and seed")
-    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)")
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        default=list(DEFAULT_COMPARE_METHODS),
-        help=f"any of {' '.join(COMPARE_METHODS)}; default {' '.join(DEFAULT_COMPARE_METHODS)} (the package's rate "
-        f"measure; the paper's episode form: {' '.join(PAPER_COMPARE_METHODS)})",
-    )
-
-    p = sub.add_parser("ablate", help="ablations on one variant (default HopperLongLeg-v4)")
-    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=("LongLeg",))
-    p.add_argument("--arms", nargs="+", default=list(ABLATION_ARMS), help=f"default {' '.join(ABLATION_ARMS)}")
-
-    p = sub.add_parser(
-        "measure",
-        help="the cost measures (episode cost vs cost per step) per variant and seed",
-        description=(
-            "The cost-measure study: "
-            + "; ".join(f"{arm}: {text}" for arm, text in COST_MEASURE_ARMS.items())
-            + ". The episode-measure arms share their cells with compare and ablate; the PCPO-from-the-source arms "
-            "run after their GRPCPO cell (its reference quantile is their limit)."
-        ),
-    )
-    _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)")
-    p.add_argument("--arms", nargs="+", default=list(COST_MEASURE_ARMS), help=f"default {' '.join(COST_MEASURE_ARMS)}")
+    for study in STUDIES.values():
+        p = sub.add_parser(study.name, help=STUDY_HELP[study.name], description=_study_description(study))
+        variants = " ".join(study.default_variants)
+        _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=study.default_variants)
+        p.add_argument(
+            "--arms",
+            *(["--methods"] if study.name == "compare" else []),
+            dest="arms",
+            nargs="+",
+            default=list(study.default_arms),
+            help=f"any of {' '.join(study.arms)}; default {' '.join(study.default_arms)} (on {variants})",
+        )
 
     p = sub.add_parser("report", help="tables, PNG learning curves and a markdown report from the finished cells")
     _common(p, None, "unused (the report reads what finished)")
@@ -212,13 +207,6 @@ def _by_seed(cells: list[Cell]) -> dict[int, list[Cell]]:
     return groups
 
 
-def _run_seeded_stage(stage: str, experiment: Experiment, cells: list[Cell], args: argparse.Namespace) -> None:
-    """Run a training stage one seed at a time (one study each), so that a stage stopped early has
-    every method of the first seeds rather than a random subset of cells."""
-    for seed, seed_cells in _by_seed(cells).items():
-        _run_stage(f"{stage}-seed{seed}", experiment, seed_cells, args)
-
-
 def configure_process() -> None:
     """One torch thread per process (workers run side by side) and no v4 notice: in the command and in
     every spawned grid worker."""
@@ -255,7 +243,7 @@ def cmd_source(args: argparse.Namespace, experiment: Experiment | None = None) -
     robots, seeds = check_robots(args.robots), check_seeds(args.seeds)
     experiment = experiment or _experiment(args, args.budget)
     for robot in robots:
-        check_cell_budget(experiment, env_id(robot, SOURCE_VARIANT), "source")
+        check_cell_budget(experiment, env_id(robot, SOURCE_VARIANT), source_cell(robot, 0).method)
     check_manifest(experiment, "source")
     cells = [source_cell(robot, seed) for robot in robots for seed in seeds]
     _run_stage("source", experiment, cells, args)
@@ -279,44 +267,35 @@ def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list
     for env in envs:
         for method in methods:
             check_cell_budget(experiment, env, method)
-    if any(m not in FROM_SCRATCH_METHODS for m in methods):
+    if any(ARMS[m].from_source for m in methods):
         for robot in robots:
             source_dir(experiment, robot)
     check_manifest(experiment, "train")
     return [train_cell(env, m, s) for env in envs for m in methods for s in seeds]
 
 
-def cmd_compare(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
-    methods = check_methods(args.methods, COMPARE_METHODS)
-    experiment = experiment or _experiment(args, args.budget)
-    cells = _train_cells(args, experiment, methods)
-    _run_seeded_stage("compare", experiment, cells, args)
-    return cells
+def cmd_study(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
+    """``sb3-grcpo compare|ablate|measure|robust``: :func:`run_study` of the study the command names."""
+    return run_study(STUDIES[args.command], args, experiment or _experiment(args, args.budget))
 
 
-def _run_arms(stage: str, args: argparse.Namespace, experiment: Experiment, arms: list[str]) -> list[Cell]:
-    """Run ``arms`` per seed; an arm of :data:`DEPENDENT_ARMS` (PCPO at the reference quantile) runs in a second
-    stage after the GRPCPO cell it takes its limit from (added to the first stage when not asked for)."""
+def run_study(study: Study, args: argparse.Namespace, experiment: Experiment) -> list[Cell]:
+    """Run ``args.arms`` of ``study`` one seed at a time (one Optuna study each, so that a stage stopped early has
+    every arm of the first seeds rather than a random subset of cells); an arm of :data:`DEPENDENT_ARMS` (PCPO at
+    the reference quantile) runs in a second stage after the GRPCPO cell it takes its limit from (added to the
+    first stage when not asked for)."""
+    what = {"compare": "method", "ablate": "ablation arm", "measure": "cost-measure arm"}.get(study.name, f"{study.name} arm")
+    arms = check_methods(args.arms, study.arms, what=what)
     needed = [DEPENDENT_ARMS[a] for a in arms if a in DEPENDENT_ARMS]
     first = list(dict.fromkeys([a for a in arms if a not in DEPENDENT_ARMS] + needed))
     second = [a for a in arms if a in DEPENDENT_ARMS]
     cells = _train_cells(args, experiment, first + second)
     for seed, seed_cells in _by_seed(cells).items():
-        _run_stage(f"{stage}-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
+        _run_stage(f"{study.name}-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
         dependent = [c for c in seed_cells if c.method in second]
         if dependent:
-            _run_stage(f"{stage}-dependent-seed{seed}", experiment, dependent, args)
+            _run_stage(f"{study.name}-dependent-seed{seed}", experiment, dependent, args)
     return cells
-
-
-def cmd_ablate(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
-    arms = check_methods(args.arms, tuple(ABLATION_ARMS), what="ablation arm")
-    return _run_arms("ablate", args, experiment or _experiment(args, args.budget), arms)
-
-
-def cmd_measure(args: argparse.Namespace, experiment: Experiment | None = None) -> list[Cell]:
-    arms = check_methods(args.arms, tuple(COST_MEASURE_ARMS), what="cost-measure arm")
-    return _run_arms("measure", args, experiment or _experiment(args, args.budget), arms)
 
 
 def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -> Path:
@@ -337,8 +316,8 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
     cmd_source(args, source_experiment)
     cmd_zero_shot(args, _experiment(args, None))
     train_experiment = _experiment(args, args.budget)
-    args.methods = list(DEFAULT_COMPARE_METHODS)
-    cmd_compare(args, train_experiment)
+    args.arms = list(STUDIES["compare"].default_arms)
+    run_study(STUDIES["compare"], args, train_experiment)
     path = cmd_report(args)
     tables = path.parent / "compare_table.md"
     if tables.is_file():
@@ -349,9 +328,7 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
 COMMANDS = {
     "source": cmd_source,
     "zero-shot": cmd_zero_shot,
-    "compare": cmd_compare,
-    "ablate": cmd_ablate,
-    "measure": cmd_measure,
+    **{name: cmd_study for name in STUDIES},
     "report": cmd_report,
     "pipeline": cmd_pipeline,
 }

@@ -1,4 +1,5 @@
-"""The evaluation's vocabulary (robots, variants, methods, ablation arms) and its hyperparameters.
+"""The evaluation's vocabulary (robots, variants, seeds, env ids) and its hyperparameters; the arms are in
+:mod:`sb3_grcpo.experiments.arms`.
 
 The method hyperparameters come from the package's RL Zoo files ``hyperparams/{ppo,pcpo,grpcpo}.yml``
 (the single source of truth, also used by ``python -m rl_zoo3.train``), read by the package's one loader
@@ -13,77 +14,12 @@ import ast
 from typing import Any
 
 from sb3_grcpo.envs.registration import MAX_EPISODE_STEPS, ROBOTS, SOURCE_VARIANT, parse_env_id
-from sb3_grcpo.envs.registration import env_id as env_id  # re-exported: the evaluation's ids, {Robot}{Variant}-v4
 from sb3_grcpo.hyperparams import ALGOS, MethodSettings, algo_parameters, load_settings, safe_eval_kwargs
 
 #: Version of the MuJoCo envs the paper uses.
 ENV_VERSION = "v4"
 #: Target bodies of the transfer (the source trains on ``{Robot}Tilt``).
 VARIANTS: tuple[str, ...] = ("ShortLeg", "LongLeg")
-#: Methods of the comparison (paper section V.C) that ``compare`` can run, in the order of the tables: PPO from
-#: scratch, PCPO from scratch and GRPCPO from the source with the paper's episode measure (``pcpo``, ``grpcpo``)
-#: and with the rate measure (``pcpo_rate``, ``grpcpo_rate``: the package default).
-COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "pcpo_rate", "grpcpo", "grpcpo_rate")
-#: What ``compare`` and ``pipeline`` run by default: PPO, and PCPO and GRPCPO as the package builds them.
-DEFAULT_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo_rate", "grpcpo_rate")
-#: The paper's comparison: PCPO and GRPCPO in the paper's episode form (the committed Hopper/Walker2d evaluation).
-PAPER_COMPARE_METHODS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
-#: Ablation arms (paper section V.D plus the comparison the paper lacks) and what each one is.
-ABLATION_ARMS: dict[str, str] = {
-    "grpcpo": "GRPCPO, full method (quantile linearisation) from the source, the paper's episode measure",
-    "grpcpo_no_risk_net": "w/o generalized risk network (use_risk_network=False)",
-    "grpcpo_fixed_threshold": "w/o adaptive threshold (delta fixed at delta_target)",
-    "grpcpo_random_init": "w/o reference normalisation: random init, pi_ref still the source",
-    "grpcpo_chain": "GRPCPO with risk_linearization='chain' (literal eq. 14 linearisation)",
-    "pcpo_source_quantile": "PCPO from the source, cost_limit = the reference cost quantile at delta_target",
-}
-#: The cost-measure study: GRPCPO and PCPO from the source at the reference quantile with each
-#: cost measure ("episode": the mean episode cost, the paper's; "rate": the mean cost per step), and PCPO from
-#: scratch with the rate measure (``pcpo`` is it with the episode measure). The episode-measure arms are the
-#: ablation's cells (the same train/ folders).
-COST_MEASURE_ARMS: dict[str, str] = {
-    "grpcpo": "GRPCPO from the source, episode measure (the reference distribution of episode costs)",
-    "grpcpo_rate": "GRPCPO from the source, rate measure (cost_measure='rate': h_psi fitted on the reference cost rates)",
-    "pcpo_source_quantile": ABLATION_ARMS["pcpo_source_quantile"],
-    "pcpo_source_quantile_rate": (
-        "PCPO from the source, rate measure, cost_rate_limit = the reference cost-rate quantile at delta_target"
-    ),
-    "pcpo_rate": "PCPO from scratch, rate measure (cost_rate_limit = pcpo.yml's cost_limit / the env's horizon)",
-}
-#: Arms that need another cell of the same env and seed first: the GRPCPO cell whose Phase 1 gives the
-#: reference quantile at delta_target (in the units of that cell's cost measure).
-DEPENDENT_ARMS: dict[str, str] = {"pcpo_source_quantile": "grpcpo", "pcpo_source_quantile_rate": "grpcpo_rate"}
-#: The paper's measure, which the arms without ``_rate`` in their name keep (the package default is the rate).
-EPISODE: dict[str, Any] = {"cost_measure": "episode"}
-RATE: dict[str, Any] = {"cost_measure": "rate"}
-#: Constructor switches of each GRPCPO arm. Each arm names its cost measure, so a cell means the same thing
-#: whatever the package default is.
-ARM_GRPCPO_KWARGS: dict[str, dict[str, Any]] = {
-    "grpcpo": EPISODE,
-    "grpcpo_no_risk_net": {**EPISODE, "use_risk_network": False},
-    "grpcpo_fixed_threshold": {**EPISODE, "adaptive_threshold": False},
-    "grpcpo_random_init": EPISODE,  # source=None, reference_source=the source (set where the model is built)
-    "grpcpo_chain": {**EPISODE, "risk_linearization": "chain"},
-    "grpcpo_rate": RATE,
-}
-#: Constructor switches of each PCPO arm (the source quantile arms' limit is set where the model is built).
-ARM_PCPO_KWARGS: dict[str, dict[str, Any]] = {
-    "pcpo": EPISODE,
-    "pcpo_rate": RATE,
-    "pcpo_source_quantile": EPISODE,
-    "pcpo_source_quantile_rate": RATE,
-}
-
-#: Methods trained from scratch (every other training method starts from, or is measured against, the source).
-FROM_SCRATCH_METHODS: tuple[str, ...] = ("ppo", "pcpo", "pcpo_rate")
-
-
-def settings_algo(method: str) -> str:
-    """The hyperparameter file (``{algo}.yml``) a method's settings come from: ``ppo`` for PPO and the source,
-    ``pcpo`` for PCPO from scratch, ``grpcpo`` for the GRPCPO arms and PCPO from the source (GRPCPO's settings)."""
-    if method in ("ppo", "source"):
-        return "ppo"
-    return "pcpo" if method in FROM_SCRATCH_METHODS else "grpcpo"
 
 
 def _check_choices(values: list[str], allowed: tuple[str, ...] | list[str], what: str, give: str, hint: str = "") -> list[str]:
@@ -132,7 +68,6 @@ def split_env_id(env: str) -> tuple[str, str]:
     return robot, variant
 
 
-# ---------------------------------------------------------------------------------- hyperparameters
 def method_settings(algo: str, env: str, overrides: dict[str, dict[str, Any]] | None = None) -> MethodSettings:
     """The yml entry of ``algo`` for ``env`` as constructor kwargs, with the experiment's overrides.
 

@@ -11,8 +11,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sb3_grcpo.experiments.cells import Experiment, write_json
+from sb3_grcpo.experiments.cells import Experiment
 from sb3_grcpo.experiments.config import ENV_VERSION
+from sb3_grcpo.experiments.files import write_json
 from sb3_grcpo.version import __version__
 
 MANIFEST_FILE = "manifest.json"

@@ -16,7 +16,7 @@ Written to ``out`` by :func:`write_report`:
 Every episode cost comes with its cost rate (the mean over episodes of cost / length), episode length and
 per-step violation share, for the deterministic
 evaluation (``eval_*``) and the training rollouts (``train_*``, the last
-:data:`~sb3_grcpo.experiments.cells.LAST_TRAIN_EPISODES` training episodes of the stochastic policy).
+:data:`~sb3_grcpo.experiments.results.LAST_TRAIN_EPISODES` training episodes of the stochastic policy).
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ from typing import Any
 
 import pandas as pd
 
-from sb3_grcpo.experiments.cells import LAST_TRAIN_EPISODES, robot_of, write_atomic, write_csv
-from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS, COST_MEASURE_ARMS
+from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, COST_MEASURE_ARMS
+from sb3_grcpo.experiments.cells import robot_of
+from sb3_grcpo.experiments.files import write_atomic, write_csv
 from sb3_grcpo.experiments.manifest import read_manifest
 from sb3_grcpo.experiments.report.claims import (
     PaperFigures,
@@ -52,6 +53,7 @@ from sb3_grcpo.experiments.report.tables import (
     write_table,
     zero_shot_table,
 )
+from sb3_grcpo.experiments.results import LAST_TRAIN_EPISODES
 
 __all__ = ["ablation_cells", "claim_table", "format_mean_std", "load_paper_figures", "write_report"]
 

@@ -31,7 +31,8 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from sb3_grcpo.experiments.config import ABLATION_ARMS, split_env_id
+from sb3_grcpo.experiments.arms import ABLATION_ARMS
+from sb3_grcpo.experiments.config import split_env_id
 
 PAPER_FIGURES_FILE = "paper_figures.yml"
 #: (robot, variant)

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
-from sb3_grcpo.experiments.config import ABLATION_ARMS, COMPARE_METHODS
+from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
 #: evaluations, ``eval.csv``) or "train" (the training episodes, ``train_episodes.csv``).

@@ -15,9 +15,12 @@ import numpy as np
 import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
-from sb3_grcpo.experiments.callbacks import TRAIN_COLUMNS
-from sb3_grcpo.experiments.cells import RESULT_FILE, summarize_training, write_atomic, write_csv
-from sb3_grcpo.experiments.config import ABLATION_ARMS, COST_MEASURE_ARMS, split_env_id
+from sb3_grcpo.experiments.arms import ABLATION_ARMS, COST_MEASURE_ARMS
+from sb3_grcpo.experiments.cells import RESULT_FILE
+from sb3_grcpo.experiments.config import split_env_id
+from sb3_grcpo.experiments.files import write_atomic, write_csv
+from sb3_grcpo.experiments.recording import TRAIN_COLUMNS
+from sb3_grcpo.experiments.results import summarize_training
 
 #: The metrics of a table: (column stem, result path, decimals).
 METRICS: tuple[tuple[str, str, int], ...] = (
@@ -50,7 +53,7 @@ def with_metrics(stats: dict[str, Any], train_episodes: Path | None = None) -> d
     """``stats`` (a result's evaluation or training summary) with every :data:`METRICS` statistic: one that a
     result written before it was reported lacks (e.g. ``mean_cost_rate``) is recomputed by the one summary
     (:func:`~sb3_grcpo.common.costs.summarize_episodes`) from the per-episode lists, or, for a training summary,
-    from the cell's ``train_episodes.csv`` (:func:`~sb3_grcpo.experiments.cells.summarize_training`).
+    from the cell's ``train_episodes.csv`` (:func:`~sb3_grcpo.experiments.results.summarize_training`).
 
     :param stats: the recorded statistics
     :param train_episodes: the cell's ``train_episodes.csv`` when ``stats`` is its training summary

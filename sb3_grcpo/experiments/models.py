@@ -1,0 +1,114 @@
+"""Build the model of a training cell from its arm (:data:`~sb3_grcpo.experiments.arms.ARMS`) alone.
+
+The settings come from the arm's hyperparameter file (the entry for the env, with the experiment's
+overrides); keys the arm's algorithm does not take are left out; the arm's switches go on top. The arm's
+start says whether the policy is a fresh network or the PPO source's (whose VecNormalize statistics then
+come along), and its ``limit_from`` where its absolute limit comes from.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sb3_grcpo.experiments.arms import Arm, arm
+from sb3_grcpo.experiments.cells import Experiment, is_finished, read_result, robot_of, source_dir, train_cell
+from sb3_grcpo.experiments.config import MethodSettings, check_budget, method_settings
+from sb3_grcpo.hyperparams import algo_class, algo_parameters
+
+#: The cost measure of a GRPCPO cell that was written before cells recorded it (then always the episode's).
+UNRECORDED_COST_MEASURE = "episode"
+
+
+def make_train_env(env: str, settings: MethodSettings, seed: int, normalize: bool) -> Any:
+    """``make_vec_env`` (Monitor-wrapped DummyVecEnv), with VecNormalize when asked for and the settings have one."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_vec_env(env, n_envs=settings.n_envs, seed=seed)
+    if normalize and settings.normalize is not None:
+        venv = VecNormalize(venv, **settings.normalize)
+    return venv
+
+
+def arm_settings(experiment: Experiment, env: str, method: Arm) -> MethodSettings:
+    """The arm's yml entry for ``env`` with the experiment's overrides."""
+    return method_settings(method.settings, env, experiment.overrides)
+
+
+def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tuple[Any, dict[str, Any]]:
+    """Build the model of a training cell (``method`` is its arm's name).
+
+    :return: the model and what it was built with (recorded in the result)
+    :raises ValueError: on an unknown arm
+    :raises FileNotFoundError: when an arm from the source lacks its source, or a dependent arm its GRPCPO cell
+    """
+    spec = arm(method)
+    settings = arm_settings(experiment, env, spec)
+    allowed = algo_parameters(spec.algo)
+    kwargs: dict[str, Any] = {k: v for k, v in settings.kwargs.items() if k in allowed}
+    kwargs.update(spec.switches)
+    info: dict[str, Any] = {}
+    checkpoint: dict[str, Any] = {}
+    if spec.from_source:
+        source = str(source_dir(experiment, robot_of(env)))
+        info["source"] = source
+        venv = make_train_env(env, settings, seed, normalize=False)  # the source's VecNormalize comes along
+        if spec.start == "source":
+            checkpoint["source"] = source
+        else:  # a fresh network of the source's shape; the source is pi_ref alone
+            from sb3_grcpo.common.source import read_source_data, resolve_source
+
+            kwargs["policy_kwargs"] = dict(read_source_data(resolve_source(source)).get("policy_kwargs", {}))
+            checkpoint.update(source=None, reference_source=source)
+    else:
+        venv = make_train_env(env, settings, seed, normalize=True)
+    if spec.limit_from is not None:
+        limit_key, limit = source_quantile_limit(experiment, env, spec.name, seed, kwargs.get("cost_measure", "episode"))
+        kwargs[limit_key] = limit
+        info.update(cost_limit_from=train_cell(env, spec.limit_from, seed).id, **{limit_key: limit})
+    model = algo_class(spec.algo)(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
+    if spec.algo == "pcpo" and not spec.from_source and model.cost_measure == "rate":
+        info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it
+    if hasattr(model, "cost_measure"):
+        info["cost_measure"] = model.cost_measure
+    info["algo"] = spec.algo
+    # what the constructor got: the yml entry with the overrides, plus the arm's own switches
+    info["hyperparams"] = {
+        k: repr(v) if not isinstance(v, (int, float, str, bool, type(None))) else v for k, v in kwargs.items()
+    }
+    return model, info
+
+
+def source_quantile_limit(experiment: Experiment, env: str, method: str, seed: int, cost_measure: str) -> tuple[str, float]:
+    """The limit of an arm with a ``limit_from``: the reference quantile at delta_target of that GRPCPO cell (same
+    env and seed), as the cell's Phase 1 measured it.
+
+    :param method: the arm's name
+    :param cost_measure: the arm's measure; the GRPCPO cell must have used the same one
+    :return: the PCPO argument it sets (``cost_limit`` for "episode", ``cost_rate_limit`` for "rate") and its value
+    :raises FileNotFoundError: when the GRPCPO cell has not finished
+    :raises ValueError: when the GRPCPO cell used another cost measure (e.g. through an ``--override``)
+    """
+    spec = arm(method)
+    if spec.limit_from is None:
+        raise ValueError(f"Arm {method!r} takes its limit from its settings, not from a GRPCPO cell.")
+    reference_cell = train_cell(env, spec.limit_from, seed)
+    if not is_finished(experiment, reference_cell):
+        raise FileNotFoundError(
+            f"{spec.name} needs the finished GRPCPO cell {experiment.root / reference_cell} (its reference quantile): "
+            "run the stage with its default arms (it trains that GRPCPO cell first)."
+        )
+    result = read_result(experiment, reference_cell)
+    reference_measure = result.get("cost_measure", UNRECORDED_COST_MEASURE)
+    if reference_measure != cost_measure:
+        raise ValueError(
+            f"{spec.name} takes a {cost_measure!r} limit, but its GRPCPO cell {reference_cell} used cost_measure="
+            f"{reference_measure!r}: drop the --override of cost_measure, or use a new --results-dir."
+        )
+    limit = float(result["grpcpo"]["reference_quantile_at_delta_target"])
+    return ("cost_rate_limit" if cost_measure == "rate" else "cost_limit"), limit
+
+
+def check_cell_budget(experiment: Experiment, env: str, method: str) -> None:
+    """:raises ValueError: when the budget cannot hold one rollout and one full episode of this arm."""
+    check_budget(experiment.budget, arm_settings(experiment, env, arm(method)), what=f"the {method} cells")
