@@ -177,6 +177,26 @@ def test_rerun_skips_finished_cells(results, capsys):
     assert (root / train_cell(ENV, "grpcpo", 0) / "result.json").stat().st_mtime_ns == stamp
 
 
+def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results, tmp_path):
+    root, _, args = results
+    assert run_cli("robust", "--budget", str(BUDGET), *args) == 0  # pcpo and pcpo_rate are the comparison's cells
+    trpo = json.loads((root / train_cell(ENV, "trpo", 0) / "result.json").read_text())
+    assert trpo["algo"] == "trpo" and "cost_measure" not in trpo and "cost_limit" not in trpo["hyperparams"]
+    assert trpo["hyperparams"]["n_steps"] == 256 and trpo["hyperparams"]["target_kl"] == 0.01  # pcpo.yml's settings
+    assert trpo["final_eval"]["mean_cost"] >= 0  # the cost is measured though TRPO ignores it
+    out = tmp_path / "report"
+    assert run_cli("report", "--out", str(out), *args) == 0
+    table = pd.read_csv(out / "robustness_table.csv")
+    assert list(table["method"]) == ["trpo", "pcpo", "pcpo_rate"] and set(table["n_seeds"]) == {1}
+    cells = pd.read_csv(out / "cells.csv").set_index("cell")
+    for row in table.itertuples():
+        assert row.reward_median == pytest.approx(cells.loc[train_cell(ENV, row.method, 0).id, "eval_reward"])
+        assert row.collapsed == 0  # one seed is its own median
+    diagnosis = pd.read_csv(out / "robustness_diagnosis.csv")
+    assert set(diagnosis["method"]) == {"trpo", "pcpo", "pcpo_rate"} and "rollout/ep_rew_mean last" in diagnosis
+    assert "## Robustness across seeds" in (out / "report.md").read_text() and (out / "robustness_curves.png").is_file()
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

@@ -14,11 +14,22 @@ from typing import Any
 
 import pandas as pd
 
+from sb3_grcpo.experiments.files import PROGRESS_FILE, read_progress
 from sb3_grcpo.experiments.report.tables import load_results
 
-PROGRESS_FILE = "progress.csv"
 #: The algorithms whose runs log a constraint.
 CONSTRAINED_ALGOS = ("pcpo", "grpcpo")
+#: The logged update statistics :func:`update_quarters` compares between a run's first and last quarter.
+DIAGNOSIS_KEYS = (
+    "train/episode_cost",
+    "train/cost_rate",
+    "train/b",
+    "train/projection_active",
+    "train/step_fraction",
+    "train/kl",
+    "rollout/ep_len_mean",
+    "rollout/ep_rew_mean",
+)
 
 
 def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
@@ -66,6 +77,38 @@ def activity_table(root: Path) -> pd.DataFrame:
             continue
         if not (folder / PROGRESS_FILE).is_file():
             continue
-        activity = constraint_activity(pd.read_csv(folder / PROGRESS_FILE))
+        activity = constraint_activity(read_progress(folder))
         rows.append({"env": result["env"], "method": result["method"], "seed": result["seed"], **activity})
+    return pd.DataFrame(rows)
+
+
+def update_quarters(progress: pd.DataFrame, keys: tuple[str, ...] = DIAGNOSIS_KEYS) -> dict[str, float]:
+    """Where a run's training went: the mean of each logged ``keys`` over the first and the last quarter of the
+    run's logged rows (``"{key} first"``, ``"{key} last"``), and the share of updates the line search rejected.
+
+    :param progress: the run's ``progress.csv`` as a frame (:func:`~sb3_grcpo.experiments.files.read_progress`)
+    """
+    quarter = max(len(progress) // 4, 1)
+    row: dict[str, float] = {}
+    for key in keys:
+        if key in progress:
+            row[f"{key} first"] = float(progress[key].head(quarter).mean())
+            row[f"{key} last"] = float(progress[key].tail(quarter).mean())
+    if "train/step_fraction" in progress:
+        row["rejected share"] = float((progress["train/step_fraction"] == 0).mean())
+    return row
+
+
+def diagnosis_table(results: list[dict[str, Any]], cells: pd.DataFrame) -> pd.DataFrame:
+    """:func:`update_quarters` of each of ``cells`` (rows of the report's cell table) that kept its ``progress.csv``.
+
+    :param results: the finished cells' results (with their folders, ``_dir``)
+    """
+    folders = {result["cell"]: Path(result["_dir"]) for result in results if "_dir" in result}
+    rows = []
+    for record in cells.itertuples():
+        folder = folders.get(record.cell)
+        progress = read_progress(folder) if folder is not None else pd.DataFrame()
+        if not progress.empty:
+            rows.append({"env": record.env, "method": record.method, "seed": record.seed, **update_quarters(progress)})
     return pd.DataFrame(rows)

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
-from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS
+from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, ROBUSTNESS_ARMS
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
 #: evaluations, ``eval.csv``) or "train" (the training episodes, ``train_episodes.csv``).
@@ -160,10 +160,13 @@ def write_figures(
     trains: pd.DataFrame,
     ablation_runs: set[tuple[str, str, int]],
     bin_width: int,
+    robustness_runs: set[tuple[str, str, int]] | None = None,
 ) -> list[str]:
-    """Write Fig. 2, 3 (the comparison's envs) and 4 (the ablation's runs) counterparts as PNGs in ``out``.
+    """Write Fig. 2, 3 (the comparison's envs) and 4 (the ablation's runs) counterparts as PNGs in ``out``, and the
+    robustness study's curves when it ran.
 
     :param ablation_runs: the (env, method, seed) runs of the ablation table
+    :param robustness_runs: the (env, method, seed) runs of the robustness table
     :return: the file names written
     """
     train_cells = cells[cells["kind"] == "train"]
@@ -201,4 +204,16 @@ def write_figures(
             "Fig. 4 counterpart: ablations",
         )
         names.append("fig4_ablation.png")
+    if robustness_runs:
+        plot_grid(
+            out / "robustness_curves.png",
+            sorted({env for env, _, _ in robustness_runs}),
+            list(ROBUSTNESS_ARMS),
+            ABLATION_PANELS,
+            same_runs(evals, robustness_runs),
+            same_runs(trains, robustness_runs),
+            bin_width,
+            "Robustness: PCPO beside the unconstrained TRPO",
+        )
+        names.append("robustness_curves.png")
     return names

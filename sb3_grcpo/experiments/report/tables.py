@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
-from sb3_grcpo.experiments.arms import ABLATION_ARMS, COST_MEASURE_ARMS
+from sb3_grcpo.experiments.arms import ABLATION_ARMS, COST_MEASURE_ARMS, STUDIES
 from sb3_grcpo.experiments.cells import RESULT_FILE
 from sb3_grcpo.experiments.config import split_env_id
 from sb3_grcpo.experiments.files import write_atomic, write_csv
@@ -232,6 +232,45 @@ def study_cells(cells: pd.DataFrame, arms: list[str], own_arms: list[str]) -> pd
 def ablation_cells(cells: pd.DataFrame) -> pd.DataFrame:
     """The ablation's cells (:func:`study_cells`): where some arm beyond the full method finished."""
     return study_cells(cells, list(ABLATION_ARMS), [a for a in ABLATION_ARMS if a != "grpcpo"])
+
+
+def robustness_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The robustness study's cells (:func:`study_cells`): where the unconstrained peer (TRPO) finished beside PCPO."""
+    study = STUDIES["robust"]
+    return study_cells(cells, list(study.arms), list(study.own_arms))
+
+
+#: A seed collapsed when its final deterministic return is below this share of its arm's median return.
+COLLAPSE_SHARE = 0.5
+
+
+def robustness_table(frame: pd.DataFrame, collapse_share: float = COLLAPSE_SHARE) -> pd.DataFrame:
+    """Per env and arm of the robustness study's cells (:func:`robustness_cells`): the spread of the final
+    deterministic return over seeds (median, min, max), the mean episode cost, cost rate and length, the shortest
+    mean episode, and how many seeds collapsed (a return below ``collapse_share`` times the arm's median)."""
+    if frame.empty:
+        return pd.DataFrame()
+    keys = ["env", "method"]
+    collapsed = frame["eval_reward"] < collapse_share * frame.groupby(keys)["eval_reward"].transform("median")
+    table = (
+        frame.assign(collapsed=collapsed)
+        .groupby(keys, sort=False)
+        .agg(
+            n_seeds=("seed", "count"),
+            reward_median=("eval_reward", "median"),
+            reward_min=("eval_reward", "min"),
+            reward_max=("eval_reward", "max"),
+            cost_mean=("eval_cost", "mean"),
+            cost_rate_mean=("eval_cost_rate", "mean"),
+            length_mean=("eval_length", "mean"),
+            length_min=("eval_length", "min"),
+            collapsed=("collapsed", "sum"),
+        )
+        .reset_index()
+    )
+    order = list(STUDIES["robust"].arms)
+    table = table.sort_values(keys, key=lambda s: _method_order(s, order) if s.name == "method" else s, kind="stable")
+    return table.reset_index(drop=True)
 
 
 def cost_measure_cells(cells: pd.DataFrame) -> pd.DataFrame:
