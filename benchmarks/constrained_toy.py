@@ -1,5 +1,5 @@
 """
-PCPO against unconstrained TRPO on the small constrained task of the tests (``tests/toy_envs.py``):
+PCPO against unconstrained TRPO on the small constrained task of the tests (:mod:`sb3_grcpo.envs.toy`):
 reward = action, cost = 1 on every step with action > 0, 20-step episodes, cost limit 4. The
 unconstrained optimum costs 20 per episode; the trivially safe answer earns -20.
 
@@ -8,17 +8,14 @@ unconstrained optimum costs 20 per episode; the trivially safe answer earns -20.
 
 import argparse
 import csv
-import sys
 from pathlib import Path
 
 import torch as th
 from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs  # noqa: E402
-
-from sb3_grcpo import PCPO  # noqa: E402
+from sb3_grcpo import PCPO
+from sb3_grcpo.envs.toy import ConstrainedBanditEnv, stochastic_episode_costs
 
 COST_LIMIT = 4.0
 KWARGS = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5))

@@ -26,7 +26,6 @@ import argparse
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import matplotlib
 
 matplotlib.use("Agg")
@@ -34,12 +33,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import torch as th
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.callbacks import CallbackList
 
 import sb3_grcpo  # noqa: F401  (registers the environments)
 from sb3_grcpo import GRPCPO, PCPO
 from sb3_grcpo.common.projection import solve_fisher_system, trpo_step_size
+from sb3_grcpo.evaluation import make_eval_env
 from sb3_grcpo.experiments.report.activity import constraint_activity
 
 
@@ -55,10 +54,8 @@ def load_cell(cell: Path, seed: int) -> PCPO:
             raise FileNotFoundError(f"{cell / name} is missing: pass a finished training cell that kept its model.")
     result = json.loads((cell / "result.json").read_text())
     algo = GRPCPO if result.get("algo") == "grpcpo" else PCPO
-    venv = DummyVecEnv([lambda: Monitor(gym.make(result["env"]))])
-    venv = VecNormalize.load(str(cell / "vecnormalize.pkl"), venv)
-    venv.training = False
-    venv.seed(seed)
+    # frozen statistics, rewards normalised as in training (the critics' targets)
+    venv = make_eval_env(result["env"], seed, normalization=cell / "vecnormalize.pkl", norm_reward=True)
     model = algo.load(cell / "model.zip", env=venv, device="cpu")
     model.set_random_seed(seed)
     return model
@@ -68,7 +65,9 @@ def reward_steps_and_cost_gradients(model: PCPO, n_rollouts: int) -> tuple[list[
     """On each of ``n_rollouts`` fresh rollouts of the model's policy (which is not changed): the TRPO reward step
     ``d = sqrt(2 delta / g.x) x`` with ``x = H^-1 g``, the cost surrogate gradient ``a`` and the measured cost.
     """
-    _, callback = model._setup_learn(n_rollouts * model.n_steps, callback=None, reset_num_timesteps=True)
+    model.learn(0)  # SB3's own set-up of a run (a fresh reset of the env, the logger), no update
+    callback = CallbackList([])
+    callback.init_callback(model)
     steps, cost_gradients, costs = [], [], []
     for _ in range(n_rollouts):
         model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from sb3_grcpo.experiments.files import PROGRESS_FILE, read_progress
+
 UPDATE_COLUMNS = {
     "time/total_timesteps": "timesteps",
     "rollout/ep_rew_mean": "train_return",
@@ -38,16 +40,16 @@ EVAL_COLUMNS = {
 }
 
 
-def read_progress(path: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+def split_progress(path: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The update rows and the evaluation rows of one ``progress.csv`` (SB3 writes both kinds to one file).
 
     :param path: the file, or the folder holding it
     :raises FileNotFoundError: naming the missing file
     """
-    path = path / "progress.csv" if path.is_dir() else path
-    if not path.is_file():
-        raise FileNotFoundError(f"No progress.csv at {path}: pass a source cell folder (it keeps SB3's progress.csv).")
-    frame = pd.read_csv(path)
+    folder = path.parent if path.name == PROGRESS_FILE else path
+    frame = read_progress(folder)
+    if frame.empty:
+        raise FileNotFoundError(f"No progress.csv in {folder}: pass a source cell folder (it keeps SB3's progress.csv).")
     updates = frame.dropna(subset=["train/approx_kl"])[list(UPDATE_COLUMNS)].rename(columns=UPDATE_COLUMNS)
     evals = frame.dropna(subset=["eval/mean_reward"])[list(EVAL_COLUMNS)].rename(columns=EVAL_COLUMNS)
     return updates.reset_index(drop=True), evals.reset_index(drop=True)
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
         if "=" not in item:
             parser.error(f"--run {item!r}: write LABEL=PATH, e.g. paper=runs/eval_paper/source/AntTilt-v4/ppo/seed0")
         label, path = item.split("=", 1)
-        runs[label] = read_progress(Path(path))
+        runs[label] = split_progress(Path(path))
     args.results.mkdir(parents=True, exist_ok=True)
     pd.concat([u.assign(run=label) for label, (u, _) in runs.items()]).to_csv(args.results / "updates.csv", index=False)
     pd.concat([e.assign(run=label) for label, (_, e) in runs.items()]).to_csv(args.results / "evaluations.csv", index=False)

@@ -8,7 +8,6 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
-from toy_envs import ConstrainedBanditEnv, ScheduledCostEnv
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
 from sb3_grcpo import PCPO
@@ -21,6 +20,7 @@ from sb3_grcpo.common.costs import (
     read_costs,
     summarize_episodes,
 )
+from sb3_grcpo.envs.toy import ConstrainedBanditEnv, ScheduledCostEnv
 from sb3_grcpo.evaluation import CostEvalCallback, evaluate_with_cost
 
 # ---------------------------------------------------------------- reader

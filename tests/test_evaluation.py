@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ScheduledCostEnv
 
 import sb3_grcpo  # noqa: F401  (registers the ids)
 from sb3_grcpo.envs.__main__ import ConstantActionPolicy
+from sb3_grcpo.envs.toy import ScheduledCostEnv
 from sb3_grcpo.evaluation import evaluate_with_cost
 
 REWARD_PER_STEP = 2.0  # the toy's reward is the action, and the model always acts 2.0

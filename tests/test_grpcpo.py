@@ -9,10 +9,10 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ConstrainedBanditEnv, stochastic_episode_costs
 
 import sb3_grcpo  # noqa: F401
 from sb3_grcpo import GRPCPO
+from sb3_grcpo.envs.toy import ConstrainedBanditEnv, stochastic_episode_costs
 from sb3_grcpo.grpcpo.phase1 import ReferenceCostCallback
 
 TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)

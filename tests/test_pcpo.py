@@ -7,10 +7,10 @@ from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ConstrainedBanditEnv, RunWalkStopEnv, stochastic_episode_costs
 
 from sb3_grcpo import PCPO
 from sb3_grcpo.common.buffers import CostRolloutBuffer, compute_gae
+from sb3_grcpo.envs.toy import ConstrainedBanditEnv, RunWalkStopEnv, stochastic_episode_costs
 from sb3_grcpo.evaluation import evaluate_with_cost
 from sb3_grcpo.pcpo.pcpo import line_search_accepts
 

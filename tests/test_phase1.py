@@ -6,8 +6,8 @@ from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-from toy_envs import ScheduledCostEnv
 
+from sb3_grcpo.envs.toy import ScheduledCostEnv
 from sb3_grcpo.grpcpo import phase1 as phase1_module
 from sb3_grcpo.grpcpo.phase1 import (
     Phase1Result,

@@ -19,6 +19,8 @@ import os
 import numpy as np
 import pandas as pd
 
+from sb3_grcpo.plots import draw_curve
+
 COST_COLUMN = "episode_cost"
 
 
@@ -96,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
             continue
         label = os.path.basename(folder)
         for column, (x, y) in rolling_curves(data_frame, x_axis, args.episode_window).items():
-            (reward_axis if column == "r" else cost_axis).plot(x, y, linewidth=2, label=label)
+            draw_curve(reward_axis if column == "r" else cost_axis, x, y, label=label, lw=2)
         tail = data_frame.tail(args.episode_window)
         print(f"{label:40s} {len(data_frame):8d} {tail.r.mean():10.1f} {tail[COST_COLUMN].mean():8.1f}")
         plotted += 1

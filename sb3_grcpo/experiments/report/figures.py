@@ -14,6 +14,7 @@ import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, ROBUSTNESS_ARMS
+from sb3_grcpo.plots import draw_curve
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
 #: evaluations, ``eval.csv``) or "train" (the training episodes, ``train_episodes.csv``).
@@ -128,9 +129,8 @@ def plot_grid(
                 curve = data[(data["env"] == env) & (data["method"] == method)].sort_values("timesteps")
                 if curve.empty:
                     continue
-                x, mean, std = curve["timesteps"].to_numpy(), curve["mean"].to_numpy(), np.nan_to_num(curve["std"].to_numpy())
-                ax.plot(x, mean, color=colors[i % len(colors)], label=method, lw=1.4)
-                ax.fill_between(x, mean - std, mean + std, color=colors[i % len(colors)], alpha=0.2, lw=0)
+                x, mean, std = curve["timesteps"].to_numpy(), curve["mean"].to_numpy(), curve["std"].to_numpy()
+                draw_curve(ax, x, mean, label=method, std=std, color=colors[i % len(colors)])
             if row == 0:
                 ax.set_title(env, fontsize=10)
             if col == 0:

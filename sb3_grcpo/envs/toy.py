@@ -1,4 +1,4 @@
-"""Small environments with costs we control, shared by the algorithm tests."""
+"""Small environments with costs we control and known answers, for the tests and the benchmarks (not registered)."""
 
 import gymnasium as gym
 import numpy as np
