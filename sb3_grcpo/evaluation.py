@@ -253,6 +253,9 @@ class CostEvalCallback(EvalCallback):
         return isinstance(getattr(self.model, "rollout_buffer", None), CostRolloutBuffer)
 
     def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        # SB3 has no public hook into the episodes of EvalCallback's evaluation: this private method is the
+        # per-step callback EvalCallback hands evaluate_policy, so the costs are read there (extended, not
+        # replaced). Pinned by tests/test_evaluation.py::test_the_eval_callback_records_each_evaluations_costs...
         super()._log_success_callback(locals_, globals_)
         recorder = self._recorder
         assert recorder is not None
@@ -276,6 +279,8 @@ class CostEvalCallback(EvalCallback):
         """
         self._recorder = _CostRecorder(self.eval_env, required=self._cost_required())
         self.last_cost_stats = None
+        # EvalCallback has no public "evaluate now": its _on_step evaluates when n_calls % eval_freq == 0, which
+        # eval_freq = 1 makes true (restored below; pinned by the same test as _log_success_callback).
         eval_freq, self.eval_freq = self.eval_freq, 1
         try:
             continue_training = super()._on_step()

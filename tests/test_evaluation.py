@@ -131,3 +131,34 @@ def test_non_binary_costs_give_the_mean_cost_per_step():
     assert stats["episode_costs"] == [1.0, 1.0, 1.0]
     assert stats["step_violation_rate"] == pytest.approx(3.0 / 12)
     assert stats["violation_rate"] == 1.0
+
+
+@pytest.mark.parametrize("between_rollouts", [False, True])
+def test_the_eval_callback_records_each_evaluations_costs_through_sb3s_hooks(tmp_path, between_rollouts):
+    """CostEvalCallback relies on two of EvalCallback's internals that SB3 has no public form of: the per-step
+    hook it hands ``evaluate_policy`` (``_log_success_callback``, where the costs are read) and ``_on_step``
+    evaluating when ``n_calls % eval_freq == 0`` (``evaluate`` sets ``eval_freq`` to 1 around it). This pins
+    both: a change in SB3 that breaks either fails here."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_grcpo.evaluation import CostEvalCallback
+
+    def make():
+        return ScheduledCostEnv(LENGTHS, VIOLATIONS)
+
+    model = PPO("MlpPolicy", make_vec_env(make, n_envs=1, seed=0), n_steps=16, batch_size=16, seed=0)
+    eval_env = make_vec_env(make, n_envs=1, seed=1)
+    callback = CostEvalCallback(
+        eval_env, n_eval_episodes=4, eval_freq=16, log_path=str(tmp_path), between_rollouts=between_rollouts, warn=False
+    )
+    model.learn(48, callback=callback)
+    assert callback.eval_freq == 16  # restored after each evaluation
+    n_evaluations = len(callback.evaluations_timesteps)
+    assert n_evaluations >= 2 and len(callback.rows) == len(callback.evaluations_costs) == n_evaluations
+    for costs, lengths in zip(callback.evaluations_costs, callback.evaluations_length, strict=True):
+        expected = sorted(zip(LENGTHS, [0.0, 2.0, 4.0, 1.0], strict=True))
+        assert sorted(zip(lengths, costs, strict=True)) == expected  # each episode's own cost
+    saved = np.load(tmp_path / "evaluations.npz")
+    assert saved["costs"].shape == (n_evaluations, 4) and saved["violating_steps"].sum(axis=1).tolist() == [7] * n_evaluations
+    assert callback.last_cost_stats["step_violation_rate"] == pytest.approx(7 / 14)

@@ -311,9 +311,7 @@ def test_policy_gradients_are_the_surrogates_slopes_and_leave_the_policy_unchang
     originals = [p.detach().clone() for p in terms.actor_params]
     model._set_flat(terms.actor_params, originals, eps * v)
     with th.no_grad():
-        reward, cost, kl = model._surrogates(
-            data, terms.actions, terms.advantages, terms.cost_advantages, terms.old_distribution
-        )
+        reward, cost, kl = model._surrogates(terms.batch)
     model._set_flat(terms.actor_params, originals, th.zeros_like(v))
     # the old cost surrogate is mean(centred A_c * 1) = 0
     assert reward.item() - terms.reward_surrogate == pytest.approx(eps * float(th.dot(terms.g, v)), rel=0.05)

@@ -9,12 +9,12 @@ from typing import Any
 import yaml
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, unwrap_vec_normalize
 from torch import nn
 
 VEC_NORMALIZE_FILE = "vecnormalize.pkl"
@@ -200,7 +200,11 @@ def wrap_target_env(env: GymEnv | str, source_model: PPO, vec_normalize_path: Pa
         import gymnasium as gym
 
         env = Monitor(gym.make(env))
-    venv: VecEnv = BaseAlgorithm._wrap_env(env, verbose=0)
+    # what SB3's (private) BaseAlgorithm._wrap_env does for a vector-observation env, with public parts
+    if not isinstance(env, VecEnv):
+        monitored = env if is_wrapped(env, Monitor) else Monitor(env)
+        env = DummyVecEnv([lambda: monitored])
+    venv: VecEnv = env
     check_spaces(source_model, venv.observation_space, venv.action_space, where=where)
     if vec_normalize_path is None:
         return venv

@@ -383,7 +383,10 @@ def restart_rollouts(model: BaseAlgorithm) -> None:
     in the env is frozen during the reset, so its statistics do not move.
 
     Phase 1 steps the training env between ``_setup_learn`` and the first rollout; this puts the model
-    back where SB3 expects it. :class:`ReferenceLearner` s call it from ``install_reference``; for any
+    back where SB3 expects it. SB3 has no public way to restart a run's rollouts, so this writes the three
+    attributes ``BaseAlgorithm._setup_learn`` sets (``_last_obs``, ``_last_episode_starts``,
+    ``_last_original_obs``), as that function does; tests/test_phase1.py checks a PPO's next rollout starts
+    from the fresh reset. :class:`ReferenceLearner` s call it from ``install_reference``; for any
     other SB3 algorithm :class:`ReferenceCostCallback` calls it.
 
     :param model: an SB3 algorithm with an env

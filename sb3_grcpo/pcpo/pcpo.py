@@ -54,14 +54,22 @@ from sb3_grcpo.common.source import (
 SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
 
 
-class PolicyGradients(NamedTuple):
-    """What one batch gives an update: its actions and advantages, the old action distribution, the reward
-    surrogate's value, the actor parameters, the surrogate gradients g (reward) and a (cost), and v -> H v."""
+class SurrogateBatch(NamedTuple):
+    """One rollout as the surrogates read it: the samples, their actions, the (normalised) reward advantages,
+    the centred cost advantages, and the action distribution of the policy that collected them."""
 
+    data: CostRolloutBufferSamples
     actions: th.Tensor
     advantages: th.Tensor
     cost_advantages: th.Tensor
     old_distribution: Any
+
+
+class PolicyGradients(NamedTuple):
+    """What one batch gives an update: the batch as the surrogates read it, the reward surrogate's value, the
+    actor parameters, the surrogate gradients g (reward) and a (cost), and v -> H v."""
+
+    batch: SurrogateBatch
     reward_surrogate: float
     actor_params: list[nn.Parameter]
     g: th.Tensor
@@ -540,19 +548,12 @@ class PCPO(OnPolicyAlgorithm):
         """
         return flat_grad((grad_kl * vector).sum(), params, retain_graph=retain_graph) + self.cg_damping * vector
 
-    def _surrogates(
-        self,
-        data: CostRolloutBufferSamples,
-        actions: th.Tensor,
-        advantages: th.Tensor,
-        cost_advantages: th.Tensor,
-        old_distribution: Any,
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _surrogates(self, batch: SurrogateBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """:return: reward surrogate, cost surrogate (per-step means) and the mean KL to the old policy."""
-        distribution = self.policy.get_distribution(data.observations)
-        ratio = th.exp(distribution.log_prob(actions) - data.old_log_prob)
-        kl_div = kl_divergence(distribution, old_distribution).mean()
-        return (advantages * ratio).mean(), (cost_advantages * ratio).mean(), kl_div
+        distribution = self.policy.get_distribution(batch.data.observations)
+        ratio = th.exp(distribution.log_prob(batch.actions) - batch.data.old_log_prob)
+        kl_div = kl_divergence(distribution, batch.old_distribution).mean()
+        return (batch.advantages * ratio).mean(), (batch.cost_advantages * ratio).mean(), kl_div
 
     @staticmethod
     def _set_flat(params: list[nn.Parameter], originals: list[th.Tensor], flat_step: th.Tensor) -> None:
@@ -578,15 +579,11 @@ class PCPO(OnPolicyAlgorithm):
 
         with th.no_grad():
             old_distribution = copy.copy(self.policy.get_distribution(data.observations))
-        reward_surrogate, cost_surrogate, kl_div = self._surrogates(
-            data, actions, advantages, cost_advantages, old_distribution
-        )
+        batch = SurrogateBatch(data, actions, advantages, cost_advantages, old_distribution)
+        reward_surrogate, cost_surrogate, kl_div = self._surrogates(batch)
         actor_params, grad_kl = self._actor_parameters(kl_div)
         return PolicyGradients(
-            actions=actions,
-            advantages=advantages,
-            cost_advantages=cost_advantages,
-            old_distribution=old_distribution,
+            batch=batch,
             reward_surrogate=reward_surrogate.item(),
             actor_params=actor_params,
             g=flat_grad(reward_surrogate, actor_params, retain_graph=True),
@@ -625,19 +622,7 @@ class PCPO(OnPolicyAlgorithm):
         if projection_kl_raw > kl_bound:
             step = step * math.sqrt(kl_bound / projection_kl_raw)
 
-        accepted_fraction, kl_taken = self._backtrack(
-            data,
-            terms.actions,
-            terms.advantages,
-            terms.cost_advantages,
-            terms.old_distribution,
-            terms.actor_params,
-            step,
-            kl_bound,
-            terms.reward_surrogate,
-            active,
-            linearization.recovery,
-        )
+        accepted_fraction, kl_taken = self._backtrack(terms, step, kl_bound, active, linearization.recovery)
         if accepted_fraction == 0.0:
             self._n_rejected_updates += 1
 
@@ -647,28 +632,35 @@ class PCPO(OnPolicyAlgorithm):
         self._n_updates += 1
 
         buffer = self.rollout_buffer
-        self.logger.record("train/value_loss", value_loss)
-        self.logger.record("train/cost_value_loss", cost_value_loss)
-        self.logger.record("train/explained_variance", explained_variance(buffer.values.flatten(), buffer.returns.flatten()))
-        self.logger.record(
-            "train/cost_explained_variance", explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten())
+        self._log_update(
+            {
+                "value_loss": value_loss,
+                "cost_value_loss": cost_value_loss,
+                "explained_variance": explained_variance(buffer.values.flatten(), buffer.returns.flatten()),
+                "cost_explained_variance": explained_variance(buffer.cost_values.flatten(), buffer.cost_returns.flatten()),
+                "policy_objective": terms.reward_surrogate,
+                "cost_measure": self.cost_measure,
+                "measured_cost": measurement.value,
+                "cost_rate": measurement.cost_rate,
+                **({"episode_cost": measurement.value} if self.cost_measure == "episode" else {}),
+                "episode_length": measurement.episode_length,
+                "cost_window_episodes": measurement.n_episodes,
+                "b": b,
+                "projection_active": float(active),
+                "recovery": float(linearization.recovery),
+                "projection_kl_raw": projection_kl_raw,
+                "kl": kl_taken,
+                "step_fraction": accepted_fraction,
+                "is_line_search_success": float(accepted_fraction > 0),
+                "rejected_update_share": self._n_rejected_updates / (self._n_updates or 1),
+            }
         )
-        self.logger.record("train/policy_objective", terms.reward_surrogate)
-        self.logger.record("train/cost_measure", self.cost_measure, exclude="tensorboard")
-        self.logger.record("train/measured_cost", measurement.value)
-        self.logger.record("train/cost_rate", measurement.cost_rate)
-        if self.cost_measure == "episode":
-            self.logger.record("train/episode_cost", measurement.value)
-        self.logger.record("train/episode_length", measurement.episode_length)
-        self.logger.record("train/cost_window_episodes", measurement.n_episodes)
-        self.logger.record("train/b", b)
-        self.logger.record("train/projection_active", float(active))
-        self.logger.record("train/recovery", float(linearization.recovery))
-        self.logger.record("train/projection_kl_raw", projection_kl_raw)
-        self.logger.record("train/kl", kl_taken)
-        self.logger.record("train/step_fraction", accepted_fraction)
-        self.logger.record("train/is_line_search_success", float(accepted_fraction > 0))
-        self.logger.record("train/rejected_update_share", self._n_rejected_updates / (self._n_updates or 1))
+
+    def _log_update(self, values: dict[str, float | str]) -> None:
+        """Record one update's figures as ``train/<name>``, then the constraint's own, the action std and the
+        update count (text and counts stay out of tensorboard, as in SB3's algorithms)."""
+        for name, value in values.items():
+            self.logger.record(f"train/{name}", value, exclude="tensorboard" if isinstance(value, str) else None)
         for key, value in self.constraint.log_values().items():
             self.logger.record(key, value)
         if hasattr(self.policy, "log_std"):
@@ -676,26 +668,21 @@ class PCPO(OnPolicyAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
     def _backtrack(
-        self,
-        data: CostRolloutBufferSamples,
-        actions: th.Tensor,
-        advantages: th.Tensor,
-        cost_advantages: th.Tensor,
-        old_distribution: Any,
-        actor_params: list[nn.Parameter],
-        step: th.Tensor,
-        kl_bound: float,
-        old_reward_surrogate: float,
-        projection_active: bool,
-        recovery: bool,
+        self, terms: PolicyGradients, step: th.Tensor, kl_bound: float, projection_active: bool, recovery: bool
     ) -> tuple[float, float]:
         """
         Backtracking along the (projected) step: accept the first fraction that passes
         :func:`line_search_accepts`. If none passes, or the step is zero, the parameters are left
         unchanged and the fraction is 0.
 
+        :param terms: the update's batch, actor parameters and reward surrogate before the step
+        :param step: the full step of the actor parameters
+        :param kl_bound: the largest KL a fraction may take
+        :param projection_active: the step was projected
+        :param recovery: the step is a pure cost-decreasing recovery step
         :return: the accepted step fraction (0 if none) and the KL taken
         """
+        actor_params = terms.actor_params
         if not bool(th.any(step != 0)):
             return 0.0, 0.0
         originals = [param.detach().clone() for param in actor_params]
@@ -703,13 +690,11 @@ class PCPO(OnPolicyAlgorithm):
         with th.no_grad():
             for _ in range(self.line_search_max_iter):
                 self._set_flat(actor_params, originals, fraction * step)
-                reward_surrogate, cost_surrogate, kl_div = self._surrogates(
-                    data, actions, advantages, cost_advantages, old_distribution
-                )
+                reward_surrogate, cost_surrogate, kl_div = self._surrogates(terms.batch)
                 if line_search_accepts(
                     kl_div.item(),
                     kl_bound,
-                    reward_surrogate.item() - old_reward_surrogate,
+                    reward_surrogate.item() - terms.reward_surrogate,
                     cost_surrogate.item(),
                     projection_active,
                     recovery,
