@@ -154,7 +154,7 @@ def load_source_model(checkpoint: SourceCheckpoint, device: str = "cpu") -> PPO:
     return PPO.load(checkpoint.model_path, device=device)
 
 
-def check_spaces(source: PPO, observation_space: spaces.Space, action_space: spaces.Space, where: str) -> None:
+def check_spaces(source: BaseAlgorithm, observation_space: spaces.Space, action_space: spaces.Space, where: str) -> None:
     """
     :raises ValueError: when the source policy cannot run in the target env (spaces differ)
     """
@@ -185,14 +185,14 @@ def source_policy_kwargs(source_model: PPO, requested: dict[str, Any] | None) ->
     return policy_kwargs
 
 
-def wrap_target_env(env: GymEnv | str, source_model: PPO, vec_normalize_path: Path | None, where: str) -> VecEnv:
+def wrap_target_env(env: GymEnv | str, source_model: BaseAlgorithm, vec_normalize_path: Path | None, where: str) -> VecEnv:
     """
     The target env as a VecEnv (Monitor-wrapped), checked against the source's spaces, carrying the
     source's VecNormalize statistics when it has them: a VecNormalize already in ``env`` (e.g. the
     zoo's ``normalize: true``) gets the source's statistics, otherwise one is added.
 
     :param env: an env id, a gym.Env or a VecEnv
-    :param source_model: the loaded source
+    :param source_model: the loaded source (or a model built from its spaces)
     :param vec_normalize_path: the source's ``vecnormalize.pkl`` or None
     :param where: the checkpoint's name, for error messages
     """

@@ -42,7 +42,8 @@ class GRPCPO(PCPO, ReferenceLearner):
     still from the source policy).
 
     :param policy: "MlpPolicy" (with a source, the checkpoint's ``policy_kwargs`` are reproduced)
-    :param env: the target environment; it must report ``info["cost"]``
+    :param env: the target environment; it must report ``info["cost"]`` (None with a source: set it with
+        :meth:`set_env`; Phase 1 then runs on it at the first ``learn``)
     :param source: PPO checkpoint to fine-tune: a zip, or a run folder holding the zip and
         ``vecnormalize.pkl`` (the RL Zoo layout works). None: random initialisation
     :param vec_normalize_path: VecNormalize statistics of the source (found next to the zip when None)
@@ -70,7 +71,7 @@ class GRPCPO(PCPO, ReferenceLearner):
     def __init__(
         self,
         policy: str | type[CostActorCriticPolicy],
-        env: GymEnv | str,
+        env: GymEnv | str | None,
         source: str | Path | None = None,
         vec_normalize_path: str | Path | None = None,
         reference_source: str | Path | None = None,

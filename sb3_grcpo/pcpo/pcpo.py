@@ -11,6 +11,7 @@ import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.utils import flat_grad
 from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import kl_divergence
@@ -44,6 +45,7 @@ from sb3_grcpo.common.projection import (
     solve_fisher_system,
 )
 from sb3_grcpo.common.source import (
+    SourceCheckpoint,
     copy_source_weights,
     load_source_model,
     resolve_source,
@@ -138,7 +140,8 @@ class PCPO(OnPolicyAlgorithm):
 
     :param policy: The policy model to use ("MlpPolicy" or a :class:`CostActorCriticPolicy` subclass)
     :param env: The environment to learn from (if registered in Gym, can be str); it must report
-        ``info["cost"]``
+        ``info["cost"]``. None with a ``source``: the model is built from the checkpoint's spaces and the env
+        comes with :meth:`set_env`
     :param learning_rate: Learning rate of both critics (Adam), can be a schedule
     :param n_steps: Steps per env per update (the buffer holds ``n_steps * n_envs`` transitions)
     :param batch_size: Minibatch size of the critic updates
@@ -190,7 +193,7 @@ class PCPO(OnPolicyAlgorithm):
     def __init__(
         self,
         policy: str | type[CostActorCriticPolicy],
-        env: GymEnv | str,
+        env: GymEnv | str | None,
         learning_rate: float | Schedule = 1e-3,
         n_steps: int = 2048,
         batch_size: int = 128,
@@ -239,11 +242,21 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"cost_horizon must be a positive number of steps, or None; got {cost_horizon!r}.")
         self.source = None if source is None else str(source)
         source_model = None
+        # A model built from a source without an env: the checkpoint its first env (set_env) must fit.
+        self._pending_target_env: SourceCheckpoint | None = None
         checkpoint_path = self._checkpoint_to_load() if _init_setup_model else None
+        if env is None and checkpoint_path is None and _init_setup_model:
+            raise ValueError(
+                f"{type(self).__name__} needs an env: pass the target env, or source= (a PPO checkpoint whose spaces "
+                "the model is built from; the env then comes with set_env)."
+            )
         if checkpoint_path is not None:
             checkpoint = resolve_source(checkpoint_path, vec_normalize_path)
             source_model = load_source_model(checkpoint)
-            env = wrap_target_env(env, source_model, checkpoint.vec_normalize_path, where=checkpoint_path)
+            if env is None:
+                self._pending_target_env = checkpoint
+            else:
+                env = wrap_target_env(env, source_model, checkpoint.vec_normalize_path, where=checkpoint_path)
             if self.source is not None:
                 policy_kwargs = source_policy_kwargs(source_model, policy_kwargs)
         super().__init__(
@@ -268,7 +281,11 @@ class PCPO(OnPolicyAlgorithm):
             _init_setup_model=False,
             supported_action_spaces=(spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary),
         )
-        if self.env is not None and isinstance(self.observation_space, spaces.Dict):
+        if self.env is None and source_model is not None:
+            # Built from the checkpoint's spaces, as SB3's load without an env; set_env brings the target env.
+            self.observation_space, self.action_space = source_model.observation_space, source_model.action_space
+            self.n_envs = 1
+        if (self.env is not None or source_model is not None) and isinstance(self.observation_space, spaces.Dict):
             raise ValueError("Dict observations are not supported yet: wrap the env in gymnasium's FlattenObservation.")
         if self.env is not None and self.env.num_envs * n_steps < 2:
             raise ValueError("n_steps * n_envs must be > 1 (advantage normalisation).")
@@ -278,15 +295,11 @@ class PCPO(OnPolicyAlgorithm):
         self.cost_horizon = None if cost_horizon is None else int(cost_horizon)
         if self.cost_horizon is None and self.env is not None:
             self.cost_horizon = env_horizon(self.env)
-        # (SB3's load builds the model with _init_setup_model=False and no env, then restores the saved limit.)
-        if cost_rate_limit is None and cost_measure == "rate" and self.uses_cost_limit and _init_setup_model:
-            if self.cost_horizon is None:
-                raise ValueError(
-                    "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "
-                    "limit is then cost_limit / H), or give the env a time limit (gymnasium's TimeLimit / max_episode_steps)."
-                )
-            cost_rate_limit = self.cost_limit / self.cost_horizon
         self.cost_rate_limit = None if cost_rate_limit is None else float(cost_rate_limit)
+        # (SB3's load builds the model with _init_setup_model=False and no env, then restores the saved limit;
+        # a model built from a source without an env takes its horizon from the env set_env brings.)
+        if _init_setup_model and (self.env is not None or self.cost_horizon is not None):
+            self._set_rate_limit_from_horizon()
         self.projection = projection
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
@@ -314,14 +327,23 @@ class PCPO(OnPolicyAlgorithm):
     # ------------------------------------------------------------------ source
     @classmethod
     def load_source(
-        cls: type[SelfPCPO], path: str | Path, env: GymEnv | str, vec_normalize_path: str | Path | None = None, **kwargs: Any
+        cls: type[SelfPCPO],
+        path: str | Path,
+        env: GymEnv | str | None = None,
+        vec_normalize_path: str | Path | None = None,
+        **kwargs: Any,
     ) -> SelfPCPO:
         """
         Build the algorithm from a PPO checkpoint: the checkpoint's network (``policy_kwargs``), its actor
         and reward critic copied (outputs identical before any update), its VecNormalize statistics loaded.
 
+        Without ``env`` the model is built from the checkpoint's observation and action spaces, as SB3's
+        ``PPO.load(path)``: give it the target env with :meth:`set_env` before :meth:`learn` (that env then
+        gets the source's VecNormalize statistics, and GRPCPO's Phase 1 runs on it at the first ``learn``).
+
         :param path: PPO zip or run folder (the zoo's ``logs/ppo/{env}_{id}`` works)
-        :param env: the target env (an id such as "HopperShortLeg-v4", a gym.Env or a VecEnv)
+        :param env: the target env (an id such as "HopperShortLeg-v4", a gym.Env or a VecEnv); None: set it
+            later with :meth:`set_env`
         :param vec_normalize_path: VecNormalize statistics (found next to the zip when None)
         :param kwargs: the algorithm's other hyperparameters
         """
@@ -335,12 +357,82 @@ class PCPO(OnPolicyAlgorithm):
         """Copy the source's actor and reward critic into the policy."""
         copy_source_weights(self.policy, source_model, where=str(self.source))
 
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """
+        As SB3's ``set_env`` (an env id is made first). The first env of a model built from a source without
+        one (``load_source(path)``) is its target env, treated as the constructor treats ``env``: checked
+        against the checkpoint's spaces, given the source's VecNormalize statistics and the model's seed; it
+        may have any number of sub-envs; its time limit sets ``cost_horizon`` and the rate limit
+        ``cost_limit / H`` when they were not given.
+
+        :param env: the target env (an id, a gym.Env or a VecEnv)
+        :param force_reset: reset the env before the next ``learn`` (SB3's default)
+        """
+        if isinstance(env, str):
+            env = maybe_make_env(env, self.verbose)
+        checkpoint = self._pending_target_env
+        if checkpoint is None:
+            super().set_env(env, force_reset)
+            return
+        venv = wrap_target_env(env, self, checkpoint.vec_normalize_path, where=str(checkpoint.model_path))
+        if venv.num_envs * self.n_steps < 2:
+            raise ValueError("n_steps * n_envs must be > 1 (advantage normalisation).")
+        horizon = self.cost_horizon if self.cost_horizon is not None else env_horizon(venv)
+        if self._awaits_cost_rate_limit and horizon is None:
+            raise ValueError(self._RATE_LIMIT_NEEDED)
+        if venv.num_envs != self.n_envs:  # nothing was collected yet: the buffer is rebuilt for the env's size
+            self.n_envs = venv.num_envs
+            self.rollout_buffer = self.rollout_buffer_class(
+                self.n_steps,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                gamma=self.gamma,
+                gae_lambda=self.gae_lambda,
+                n_envs=self.n_envs,
+                **self.rollout_buffer_kwargs,
+            )
+        if self.seed is not None:
+            venv.seed(self.seed)  # as the constructor's set-up seeds its env
+        super().set_env(venv, force_reset)
+        self.cost_horizon = horizon
+        if self._awaits_cost_rate_limit:
+            self._set_rate_limit_from_horizon()
+            self._install_constraint()
+        self._pending_target_env = None
+
     # ------------------------------------------------------------------ set-up
-    def _setup_model(self) -> None:
-        super()._setup_model()
+    _RATE_LIMIT_NEEDED = (
+        "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "
+        "limit is then cost_limit / H), or give the env a time limit (gymnasium's TimeLimit / max_episode_steps)."
+    )
+
+    @property
+    def _awaits_cost_rate_limit(self) -> bool:
+        """Whether the rate limit ``cost_limit / H`` is still to be set (a model built without an env)."""
+        return self.uses_cost_limit and self.cost_measure == "rate" and self.cost_rate_limit is None
+
+    def _set_rate_limit_from_horizon(self) -> None:
+        """For ``cost_measure="rate"`` without ``cost_rate_limit``: set it to ``cost_limit / cost_horizon``."""
+        if not self._awaits_cost_rate_limit:
+            return
+        if self.cost_horizon is None:
+            raise ValueError(self._RATE_LIMIT_NEEDED)
+        self.cost_rate_limit = self.cost_limit / self.cost_horizon
+
+    def _install_constraint(self) -> None:
+        """Build the constraint and restore its saved state."""
         self.constraint = self._build_constraint()
         if self._constraint_state:
             self.constraint.load_state(self._constraint_state)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not self._awaits_cost_rate_limit:  # else the limit, and so the constraint, comes with set_env's env
+            self._install_constraint()
+        if self._pending_target_env is not None and self.env is not None:
+            # SB3's load(path, env) of a model saved before it had an env: that env is its target env.
+            self.set_env(self.env)
 
     def _build_constraint(self) -> CostConstraint:
         """:return: the constraint the update projects onto (PCPO: ``J_c <= cost_limit`` or ``rate <= cost_rate_limit``)."""
@@ -787,6 +879,11 @@ class PCPO(OnPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfPCPO:
+        if self.env is None:
+            raise ValueError(
+                f"{type(self).__name__}.learn() has no env to learn in: pass env= to load_source (or to the "
+                "constructor), or call model.set_env(env) first."
+            )
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
