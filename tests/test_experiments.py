@@ -175,6 +175,19 @@ def test_rerun_skips_finished_cells(results, capsys):
     assert (root / train_cell(ENV, "grpcpo", 0) / "result.json").stat().st_mtime_ns == stamp
 
 
+def test_the_pipeline_ends_with_the_summary_then_where_the_full_table_is(results, capsys):
+    _, out, args = results
+    assert run_cli("pipeline", "--budget", str(BUDGET), "--source-budget", str(BUDGET), "--out", str(out), *args) == 0
+    printed = capsys.readouterr().out.splitlines()
+    summary = printed[printed.index("Comparison: final deterministic evaluation, mean over seeds") :]
+    assert summary[-2:] == [f"Report: {out / 'report.md'}", f"Full table: {out / 'compare_table.md'}"]
+    assert max(len(line) for line in summary[:-2]) <= 100
+    assert not any(line.startswith("|") for line in printed)  # the 18-column table stays in its file
+    claim = "GRPCPO above PPO and PCPO on reward at a cost within its limit: holds for "
+    assert sum(line.startswith(claim) and line.endswith(" of 2 GRPCPO rows:") for line in summary) == 1
+    assert [line.split(":")[0] for line in summary if line.startswith("  ")] == [f"  {ENV} grpcpo", f"  {ENV} grpcpo_rate"]
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [

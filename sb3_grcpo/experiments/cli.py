@@ -321,12 +321,13 @@ def cmd_measure(args: argparse.Namespace, experiment: Experiment | None = None) 
 
 def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -> Path:
     from sb3_grcpo.experiments.report import write_report
+    from sb3_grcpo.experiments.report.summary import terminal_summary
 
     experiment = experiment or _experiment(args, None)
     out = Path(args.out) if args.out else experiment.root / "report"
     roots = [experiment.root, *(Path(d) for d in getattr(args, "add_results_dir", []))]
     path = write_report(roots, out, clips=getattr(args, "clips", None))
-    print(f"[report] {path}")
+    print(terminal_summary(path), flush=True)
     return path
 
 
@@ -339,11 +340,7 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
     train_experiment = _experiment(args, args.budget)
     args.methods = list(DEFAULT_COMPARE_METHODS)
     cmd_compare(args, train_experiment)
-    path = cmd_report(args)
-    tables = path.parent / "compare_table.md"
-    if tables.is_file():
-        print(tables.read_text())
-    return path
+    return cmd_report(args)  # ends with the comparison's summary and where the full table is
 
 
 COMMANDS = {
