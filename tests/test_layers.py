@@ -50,7 +50,8 @@ def imports_of(path: Path, module_level_only: bool = False) -> set[str]:
                 found.add(node.module)
         elif isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names}
-    return {name if name != "sb3_grcpo" else "sb3_grcpo.envs" for name in found if name.split(".")[0] in ("sb3_grcpo", "zoo_plugin")}
+    ours = {name for name in found if name.split(".")[0] in ("sb3_grcpo", "zoo_plugin")}
+    return {"sb3_grcpo.envs" if name == "sb3_grcpo" else name for name in ours}
 
 
 def sources() -> list[Path]:

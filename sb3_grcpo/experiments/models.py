@@ -67,8 +67,11 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         kwargs[limit_key] = limit
         info.update(cost_limit_from=train_cell(env, spec.limit_from, seed).id, **{limit_key: limit})
     model = algo_class(spec.algo)(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
-    if spec.algo == "pcpo" and not spec.from_source and model.cost_measure == "rate":
-        info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it
+    if spec.algo == "pcpo" and spec.limit_from is None:  # the limit of the settings, in its measure's units
+        if model.cost_measure == "rate":
+            info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it
+        else:
+            info["cost_limit"] = model.cost_limit
     if hasattr(model, "cost_measure"):
         info["cost_measure"] = model.cost_measure
     info["algo"] = spec.algo
