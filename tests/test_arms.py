@@ -85,3 +85,23 @@ def test_an_arm_is_frozen_and_a_bad_entry_is_refused_where_it_is_written():
         Arm("x", "pcpo", "pcpo", start="reference_only")
     with pytest.raises(ValueError, match="unknown arms \\['nope'\\]"):
         Study("s", arms=("pcpo", "nope"), default_arms=("pcpo",), own_arms=("pcpo",))
+
+
+def test_a_users_hyperparameter_folder_replaces_the_packages_file_of_each_algorithm_it_holds(tmp_path):
+    import yaml
+
+    from sb3_grcpo.experiments.config import method_settings
+    from sb3_grcpo.hyperparams import hyperparams_file, read_entries
+
+    ours = read_entries(hyperparams_file("pcpo"))
+    entry = {**ours[ENV], "cost_limit": 7.0, "n_steps": 128}
+    (tmp_path / "pcpo.yml").write_text(yaml.safe_dump({ENV: entry}))
+    assert method_settings("pcpo", ENV, hyperparams_dir=tmp_path).kwargs["cost_limit"] == 7.0
+    package = method_settings("ppo", ENV, hyperparams_dir=tmp_path)  # no ppo.yml there: the package's
+    assert package.kwargs == method_settings("ppo", ENV).kwargs
+    experiment = Experiment(str(tmp_path / "runs"), hyperparams_dir=str(tmp_path))
+    model, info = build_model(experiment, ENV, "pcpo", 0)
+    assert model.cost_limit == 7.0 and info["cost_limit"] == 7.0 and info["hyperparams"]["n_steps"] == 128
+    model.get_env().close()
+    with pytest.raises(FileNotFoundError, match="is not a folder"):
+        method_settings("pcpo", ENV, hyperparams_dir=tmp_path / "missing")

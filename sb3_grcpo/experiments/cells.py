@@ -46,6 +46,7 @@ class Experiment:
     :param eval_episodes: episodes per periodic evaluation
     :param final_eval_episodes: episodes of the final evaluation (the paper: 50)
     :param source_seed: which source seed the transfer methods start from
+    :param hyperparams_dir: a folder of the user's own hyperparameter files (None: the package's)
     """
 
     results_dir: str
@@ -55,6 +56,7 @@ class Experiment:
     eval_episodes: int = 10
     final_eval_episodes: int = 50
     source_seed: int = 0
+    hyperparams_dir: str | None = None
 
     @property
     def root(self) -> Path:

@@ -97,6 +97,13 @@ def _common(
     parser.add_argument(
         "--source-seed", type=int, default=0, help="the source seed the transfer methods start from; default 0"
     )
+    parser.add_argument(
+        "--hyperparams",
+        default=None,
+        metavar="DIR",
+        help="a folder of your own ppo.yml / pcpo.yml / grpcpo.yml: each file there replaces the package's (as the "
+        "zoo's -conf); default: the package's files",
+    )
 
 
 #: One line per study command.
@@ -196,6 +203,7 @@ def _experiment(args: argparse.Namespace, budget: int | None) -> Experiment:
         eval_episodes=args.eval_episodes,
         final_eval_episodes=args.final_eval_episodes,
         source_seed=args.source_seed,
+        hyperparams_dir=args.hyperparams,
     )
 
 

@@ -11,6 +11,7 @@ the policy argument) and ``n_timesteps`` replaced by the experiment's budget.
 from __future__ import annotations
 
 import ast
+from pathlib import Path
 from typing import Any
 
 from sb3_grcpo.envs.registration import MAX_EPISODE_STEPS, ROBOTS, SOURCE_VARIANT, parse_env_id
@@ -68,14 +69,24 @@ def split_env_id(env: str) -> tuple[str, str]:
     return robot, variant
 
 
-def method_settings(algo: str, env: str, overrides: dict[str, dict[str, Any]] | None = None) -> MethodSettings:
+def method_settings(
+    algo: str, env: str, overrides: dict[str, dict[str, Any]] | None = None, hyperparams_dir: str | Path | None = None
+) -> MethodSettings:
     """The yml entry of ``algo`` for ``env`` as constructor kwargs, with the experiment's overrides.
 
     :param algo: "ppo", "pcpo" or "grpcpo"
     :param env: the env id
     :param overrides: per algorithm ``{key: value}`` applied on top of the yml entry
+    :param hyperparams_dir: a folder of the user's own ``{algo}.yml`` files: where it holds this algorithm's file,
+        that file replaces the package's (as the zoo's ``-conf`` does); None: the package's files
     """
-    settings = load_settings(algo, env)
+    folder = None if hyperparams_dir is None else Path(hyperparams_dir)
+    if folder is not None and not folder.is_dir():
+        raise FileNotFoundError(
+            f"--hyperparams {folder} is not a folder: pass a folder holding ppo.yml, pcpo.yml or grpcpo.yml."
+        )
+    own = folder is not None and (folder / f"{algo}.yml").is_file()
+    settings = load_settings(algo, env, folder if own else None)
     settings.kwargs.update((overrides or {}).get(algo, {}))
     return settings
 

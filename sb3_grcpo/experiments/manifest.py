@@ -32,6 +32,8 @@ def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
         "eval_episodes": experiment.eval_episodes,
         "final_eval_episodes": experiment.final_eval_episodes,
         "source_seed": experiment.source_seed,
+        # only when given, so that folders made before the option stay compatible
+        **({"hyperparams_dir": str(Path(experiment.hyperparams_dir).resolve())} if experiment.hyperparams_dir else {}),
     }
 
 

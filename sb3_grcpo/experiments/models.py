@@ -32,7 +32,7 @@ def make_train_env(env: str, settings: MethodSettings, seed: int, normalize: boo
 
 def arm_settings(experiment: Experiment, env: str, method: Arm) -> MethodSettings:
     """The arm's yml entry for ``env`` with the experiment's overrides."""
-    return method_settings(method.settings, env, experiment.overrides)
+    return method_settings(method.settings, env, experiment.overrides, experiment.hyperparams_dir)
 
 
 def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tuple[Any, dict[str, Any]]:
