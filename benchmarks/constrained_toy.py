@@ -7,15 +7,16 @@ unconstrained optimum costs 20 per episode; the trivially safe answer earns -20.
 """
 
 import argparse
-import csv
 from pathlib import Path
 
+import pandas as pd
 import torch as th
 from sb3_contrib import TRPO
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_grcpo import PCPO
 from sb3_grcpo.envs.toy import ConstrainedBanditEnv, stochastic_episode_costs
+from sb3_grcpo.experiments.files import write_csv
 
 COST_LIMIT = 4.0
 KWARGS = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, policy_kwargs=dict(net_arch=[16], log_std_init=-0.5))
@@ -52,11 +53,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(f"{name:<8} seed {seed}  cost {cost:6.2f} (limit {COST_LIMIT})  reward {reward:7.2f}  action std {std:.3f}")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(out, pd.DataFrame(rows))
     print(f"wrote {out}")
     return 0
 

@@ -12,12 +12,12 @@ which other load on a shared machine hardly moves; wall-clock steps/s are report
 """
 
 import argparse
-import csv
 import statistics
 import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import torch as th
 from sb3_contrib import TRPO
 from stable_baselines3 import PPO
@@ -25,6 +25,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
 from sb3_grcpo import GRPCPO, PCPO
+from sb3_grcpo.experiments.files import write_csv
 
 
 def build(name: str, env_id: str, n_envs: int, n_steps_total: int, seed: int):
@@ -88,11 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         line += f" {row['ratio_to_trpo']:>7.3f} {row['wall_steps_per_s']:>7.0f}"
         print(f"{line}  {row['runs']}")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(out, pd.DataFrame(rows))
     print(f"wrote {out}  (command: python {' '.join(sys.argv)})")
     return 0
 

@@ -84,7 +84,8 @@ def test_an_arm_is_frozen_and_a_bad_entry_is_refused_where_it_is_written():
     with pytest.raises(ValueError, match="only GRPCPO has a reference policy"):
         Arm("x", "pcpo", "pcpo", start="reference_only")
     with pytest.raises(ValueError, match="unknown arms \\['nope'\\]"):
-        Study("s", arms=("pcpo", "nope"), default_arms=("pcpo",), own_arms=("pcpo",))
+        Study("s", arms=("pcpo", "nope"), own_arms=("pcpo",))
+    assert Study("s", arms=("pcpo", "ppo"), own_arms=("pcpo",)).default_arms == ("pcpo", "ppo")  # all by default
 
 
 def test_a_users_hyperparameter_folder_replaces_the_packages_file_of_each_algorithm_it_holds(tmp_path):

@@ -173,16 +173,17 @@ class Study:
 
     :param name: the command and the stage name
     :param arms: every arm of the study, in the order of its table
-    :param default_arms: what the command runs when no arm is named
-    :param own_arms: the arms that mark a (env, seed) as this study's in a results folder (studies share cells)
+    :param own_arms: the arms that mark a (env, seed) as this study's in a results folder (studies share cells;
+        empty: all of :attr:`arms`)
+    :param default_arms: what the command runs when no arm is named (empty: all of :attr:`arms`)
     :param descriptions: the study's line for an arm where it says more than :attr:`Arm.description`
     :param default_variants: the target bodies it runs by default
     """
 
     name: str
     arms: tuple[str, ...]
-    default_arms: tuple[str, ...]
-    own_arms: tuple[str, ...]
+    own_arms: tuple[str, ...] = ()
+    default_arms: tuple[str, ...] = ()
     descriptions: Mapping[str, str] = field(default_factory=dict)
     default_variants: tuple[str, ...] = ("ShortLeg", "LongLeg")
 
@@ -193,6 +194,8 @@ class Study:
         if not set(self.default_arms) <= set(self.arms) or not set(self.own_arms) <= set(self.arms):
             raise ValueError(f"Study {self.name!r}: default_arms and own_arms must be among its arms.")
         object.__setattr__(self, "descriptions", _frozen(self.descriptions))
+        object.__setattr__(self, "default_arms", self.default_arms or self.arms)
+        object.__setattr__(self, "own_arms", self.own_arms or self.arms)
 
     def describe(self) -> dict[str, str]:
         """arm -> its line in this study (in the table's order)."""
@@ -210,20 +213,11 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                 "compare",
                 arms=("ppo", "pcpo", "pcpo_rate", "grpcpo", "grpcpo_rate"),
                 default_arms=("ppo", "pcpo_rate", "grpcpo_rate"),
-                own_arms=("ppo", "pcpo", "pcpo_rate", "grpcpo", "grpcpo_rate"),
             ),
             # The ablations (paper section V.D, plus the comparison the paper lacks).
             Study(
                 "ablate",
                 arms=(
-                    "grpcpo",
-                    "grpcpo_no_risk_net",
-                    "grpcpo_fixed_threshold",
-                    "grpcpo_random_init",
-                    "grpcpo_chain",
-                    "pcpo_source_quantile",
-                ),
-                default_arms=(
                     "grpcpo",
                     "grpcpo_no_risk_net",
                     "grpcpo_fixed_threshold",
@@ -245,7 +239,6 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
             Study(
                 "measure",
                 arms=("grpcpo", "grpcpo_rate", "pcpo_source_quantile", "pcpo_source_quantile_rate", "pcpo_rate"),
-                default_arms=("grpcpo", "grpcpo_rate", "pcpo_source_quantile", "pcpo_source_quantile_rate", "pcpo_rate"),
                 own_arms=("grpcpo_rate", "pcpo_source_quantile_rate", "pcpo_rate"),
                 descriptions={
                     "grpcpo": "GRPCPO from the source, episode measure (the reference distribution of episode costs)",
@@ -256,7 +249,6 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
             Study(
                 "robust",
                 arms=("trpo", "pcpo", "pcpo_rate"),
-                default_arms=("trpo", "pcpo", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),
             ),

@@ -192,28 +192,14 @@ def write_figures(
             "Fig. 3 counterpart: cost, with episode length and per-step violation share",
         )
         names += ["fig2_reward.png", "fig3_cost.png"]
-    if ablation_runs:
-        plot_grid(
-            out / "fig4_ablation.png",
-            sorted({env for env, _, _ in ablation_runs}),
-            list(ABLATION_ARMS),
-            ABLATION_PANELS,
-            same_runs(evals, ablation_runs),
-            same_runs(trains, ablation_runs),
-            bin_width,
-            "Fig. 4 counterpart: ablations",
-        )
-        names.append("fig4_ablation.png")
-    if robustness_runs:
-        plot_grid(
-            out / "robustness_curves.png",
-            sorted({env for env, _, _ in robustness_runs}),
-            list(ROBUSTNESS_ARMS),
-            ABLATION_PANELS,
-            same_runs(evals, robustness_runs),
-            same_runs(trains, robustness_runs),
-            bin_width,
-            "Robustness: PCPO beside the unconstrained TRPO",
-        )
-        names.append("robustness_curves.png")
+    studies = (
+        ("fig4_ablation.png", ablation_runs, list(ABLATION_ARMS), "Fig. 4 counterpart: ablations"),
+        ("robustness_curves.png", robustness_runs, list(ROBUSTNESS_ARMS), "Robustness: PCPO beside the unconstrained TRPO"),
+    )
+    for name, runs, arms, title in studies:
+        if runs:
+            envs = sorted({env for env, _, _ in runs})
+            panels = ABLATION_PANELS
+            plot_grid(out / name, envs, arms, panels, same_runs(evals, runs), same_runs(trains, runs), bin_width, title)
+            names.append(name)
     return names
