@@ -318,3 +318,45 @@ def test_policy_gradients_are_the_surrogates_slopes_and_leave_the_policy_unchang
     assert cost.item() == pytest.approx(eps * float(th.dot(terms.a, v)), rel=0.05)
     quadratic = 0.5 * eps**2 * float(th.dot(v, terms.hvp(v) - model.cg_damping * v))
     assert kl.item() == pytest.approx(quadratic, rel=0.1)
+
+
+@pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])
+def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_noise(projection_estimate, tmp_path):
+    """Known answer: on SharedNoiseEnv the reward step does not change the cost (different action dimensions) but
+    the per-sample advantages share an exogenous coin (a costly step is a low-reward step), and the actor has more
+    parameters (356) than a rollout has samples (256). The limit is just below the start's exact cost (1.0).
+    Cross-fitted (the default), the violated updates are projected and the exact expected cost falls to the limit;
+    in sample, the shared noise makes a . d look negative, so they are not, and the cost stays."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_grcpo.envs.toy import SharedNoiseEnv, expected_shared_noise_cost
+
+    limit, obs_dim = 0.9, 8
+    env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=obs_dim), n_envs=1, seed=0)
+    model = PCPO(
+        "MlpPolicy",
+        env,
+        cost_measure="rate",
+        cost_rate_limit=limit,
+        n_steps=256,
+        batch_size=64,
+        n_critic_updates=5,
+        policy_kwargs=dict(net_arch=[32]),
+        projection_estimate=projection_estimate,
+        seed=0,
+    )
+    actor = [*model.policy.mlp_extractor.policy_net.parameters(), *model.policy.action_net.parameters()]
+    assert sum(p.numel() for p in actor) + 2 > model.n_steps  # (+2: the log std)
+    assert expected_shared_noise_cost(model, obs_dim) == pytest.approx(1.0, abs=0.02)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(256 * 20)
+    updates = pd.read_csv(tmp_path / "progress.csv").dropna(subset=["train/b"])
+    violated = updates[updates["train/b"] > 0]
+    projected_share = float((violated["train/projection_active"] > 0).mean())
+    assert (violated["train/violated_unprojected"] > 0).mean() == pytest.approx(1.0 - projected_share)
+    cost = expected_shared_noise_cost(model, obs_dim)
+    if projection_estimate == "cross_fit":
+        assert projected_share >= 0.7 and cost <= limit + 0.01
+        assert violated["train/constraint_prediction_in_sample"].median() < -0.1  # what the in-sample test would see
+    else:
+        assert projected_share <= 0.1 and cost > limit + 0.05

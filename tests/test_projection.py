@@ -4,9 +4,12 @@ import torch as th
 
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, per_step_violation
 from sb3_grcpo.common.projection import (
+    cross_fitted_product,
     pcpo_projection,
+    predicted_violation,
     projection_is_active,
     quadratic_kl,
+    recovery_step,
     solve_fisher_system,
     trpo_step_size,
 )
@@ -136,3 +139,76 @@ def test_fisher_solve_is_as_accurate_for_a_small_right_hand_side(norm):
 def test_fisher_solve_of_zero_is_zero():
     hvp, _, _ = fisher_like_system(n_params=50, rank=5)
     assert th.equal(solve_fisher_system(hvp, th.zeros(50)), th.zeros(50))
+
+
+# ------------------------------------------------------------------ cross-fitting: a known a_bar' H^-1 g_bar
+def correlated_scores(gen, n, dim, g_bar, a_bar, rho, sigma_g, sigma_a):
+    """Per-sample terms z_i (reward) and y_i (cost) with means g_bar, a_bar and per-coordinate noise correlation rho
+    (the per-sample advantages' correlation: a tilted step is a low-reward step when rho < 0)."""
+    e = th.randn(n, dim, generator=gen, dtype=th.float64)
+    f = th.randn(n, dim, generator=gen, dtype=th.float64)
+    z = g_bar + sigma_g * e
+    y = a_bar + sigma_a * (rho * e + (1 - rho**2) ** 0.5 * f)
+    return z, y
+
+
+@pytest.mark.parametrize("rho", [-0.8, 0.6])
+def test_the_cross_fitted_product_is_unbiased_where_the_in_sample_one_is_off_by_the_predicted_bias(rho):
+    """More dimensions than samples (P = 400, n = 200), H = diag(h): E[a' H^-1 g] in sample is
+    a_bar' H^-1 g_bar + rho sigma_g sigma_a tr(H^-1) / n; the cross-fitted estimate has no such term."""
+    gen = th.Generator().manual_seed(0)
+    dim, n, repeats, sigma_g, sigma_a = 400, 200, 300, 1.0, 1.0
+    h = 0.5 + th.rand(dim, generator=gen, dtype=th.float64)
+    g_bar = 0.05 * th.randn(dim, generator=gen, dtype=th.float64)
+    a_bar = 0.05 * th.randn(dim, generator=gen, dtype=th.float64)
+    truth = float(th.dot(a_bar, g_bar / h))
+    bias = rho * sigma_g * sigma_a * float((1 / h).sum()) / n
+    cross_fit, in_sample = [], []
+    for _ in range(repeats):
+        z, y = correlated_scores(gen, n, dim, g_bar, a_bar, rho, sigma_g, sigma_a)
+        half = n // 2
+        g_a, g_b, a_a, a_b = z[:half].mean(0), z[half:].mean(0), y[:half].mean(0), y[half:].mean(0)
+        cross_fit.append(cross_fitted_product(g_a, g_b, a_a / h, a_b / h))
+        in_sample.append(float(th.dot(y.mean(0), z.mean(0) / h)))
+    cross_fit, in_sample = np.array(cross_fit), np.array(in_sample)
+    se_cf, se_in = cross_fit.std() / repeats**0.5, in_sample.std() / repeats**0.5
+    assert abs(bias) > 10 * (se_cf + se_in)  # the bias is far beyond the noise of this check
+    assert abs(cross_fit.mean() - truth) < 3 * se_cf
+    assert abs(in_sample.mean() - (truth + bias)) < 3 * se_in
+    assert np.sign(in_sample.mean() - truth) == np.sign(rho)  # negative: skips projections; positive: over-projects
+
+
+def test_the_projection_takes_given_estimates_and_lands_on_their_plane():
+    _, g, a, x, p = random_problem(3)
+    r, s, b = 0.3 * float(th.dot(a, x)) - 0.5, 0.8 * float(th.dot(a, p)), 0.2
+    step = trpo_step_size(x, g, TARGET_KL)
+    d = pcpo_projection(x, p, g, a, b, TARGET_KL, kind="kl", r=r, s=s)
+    violation = predicted_violation(x, g, b, TARGET_KL, r)
+    assert violation == pytest.approx(step * r + b) and violation > 0
+    th.testing.assert_close(d, step * x - (violation / s) * p)
+    # the plane of the estimates: r's prediction of a . d_half, corrected by s's of a . p
+    assert step * r - (violation / s) * s + b == pytest.approx(0.0, abs=1e-12)
+    assert not projection_is_active(x, g, a, -abs(step * r) - 1.0, TARGET_KL, r=r)
+    # a non-positive estimate of s falls back to the in-sample a . p
+    fallback = pcpo_projection(x, p, g, a, b, TARGET_KL, r=r, s=-1.0)
+    th.testing.assert_close(fallback, step * x - violation / float(th.dot(a, p)) * p)
+
+
+def test_a_recovery_step_goes_down_the_cost_with_the_kl_asked_for():
+    h, _, a, _, p = random_problem(4)
+    d = recovery_step(p, a, 0.05)
+    assert float(th.dot(a, d)) < 0
+    assert quadratic_kl(d, h @ d) == pytest.approx(0.05)
+    assert th.equal(recovery_step(th.zeros_like(p), a, 0.05), th.zeros_like(p))
+
+
+def test_the_halves_keep_trajectories_together():
+    from sb3_grcpo.common.buffers import cross_fit_halves
+
+    n_steps = 6
+    positions = th.arange(3 * n_steps)  # env * n_steps + step
+    by_env = cross_fit_halves(positions, n_steps, n_envs=3)
+    assert by_env.tolist() == [True] * n_steps + [False] * 2 * n_steps  # env 0 | envs 1, 2
+    in_time = cross_fit_halves(th.arange(n_steps)[th.randperm(n_steps)], n_steps, n_envs=1)
+    assert sorted(in_time.tolist()) == [False] * 3 + [True] * 3
+    assert cross_fit_halves(th.arange(n_steps), n_steps, n_envs=1).tolist() == [True] * 3 + [False] * 3

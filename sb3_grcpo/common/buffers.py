@@ -10,7 +10,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 
 class CostRolloutBufferSamples(NamedTuple):
-    """SB3's ``RolloutBufferSamples`` fields, then the cost counterparts."""
+    """SB3's ``RolloutBufferSamples`` fields, then the cost counterparts, then each sample's place in the
+    rollout (``positions``: ``env * n_steps + step``, see :func:`cross_fit_halves`)."""
 
     observations: th.Tensor
     actions: th.Tensor
@@ -21,6 +22,23 @@ class CostRolloutBufferSamples(NamedTuple):
     old_cost_values: th.Tensor
     cost_advantages: th.Tensor
     cost_returns: th.Tensor
+    positions: th.Tensor
+
+
+def cross_fit_halves(positions: th.Tensor, n_steps: int, n_envs: int) -> th.Tensor:
+    """
+    Split a rollout into two halves that keep trajectories together: half of the envs each when ``n_envs >= 2``,
+    else the first and the second half of the steps. (A random split of samples would leave the correlation
+    between the steps of one trajectory in both halves.)
+
+    :param positions: each sample's place in the rollout, ``env * n_steps + step`` (``CostRolloutBufferSamples``)
+    :param n_steps: steps per env of the rollout
+    :param n_envs: envs of the rollout
+    :return: a boolean mask, True for the samples of half A
+    """
+    if n_envs >= 2:
+        return positions // n_steps < n_envs // 2
+    return positions % n_steps < n_steps // 2
 
 
 def compute_gae(
@@ -164,4 +182,5 @@ class CostRolloutBuffer(RolloutBuffer):
             self.cost_advantages[batch_inds].flatten(),
             self.cost_returns[batch_inds].flatten(),
         )
-        return CostRolloutBufferSamples(*base, *map(self.to_torch, cost_data))
+        positions = th.as_tensor(batch_inds, dtype=th.long, device=self.device)
+        return CostRolloutBufferSamples(*base, *map(self.to_torch, cost_data), positions)

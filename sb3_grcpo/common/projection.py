@@ -7,6 +7,10 @@ import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
 
 PROJECTIONS = ("kl", "l2")
+#: How the projection's inner products are estimated: "cross_fit" (default: from two halves of the rollout, each
+#: gradient paired with the other half's, so their shared noise cancels) or "in_sample" (the papers' and every
+#: published PCPO's: the whole rollout's g and a together).
+PROJECTION_ESTIMATES = ("cross_fit", "in_sample")
 
 
 def solve_fisher_system(
@@ -47,6 +51,26 @@ def trpo_step_size(x: th.Tensor, g: th.Tensor, target_kl: float) -> float:
     return math.sqrt(2.0 * target_kl / q)
 
 
+def cross_fitted_product(u_a: th.Tensor, u_b: th.Tensor, v_a: th.Tensor, v_b: th.Tensor) -> float:
+    """
+    An estimate of ``u_bar . v_bar`` from two independent halves of a batch: ``(u_A . v_B + u_B . v_A) / 2``.
+
+    The in-sample product ``u . v`` of the whole batch's means carries the samples' shared noise: with per-sample
+    terms u_i, v_i (n of them), ``E[u . v] = u_bar . v_bar + tr Cov(u_i, v_i) / n``, a bias of the order of
+    ``rho sigma_u sigma_v P / n`` in P dimensions, which sets the sign of ``u . v`` when P exceeds n. Each product
+    here pairs two halves whose noise is independent, so it is unbiased.
+
+    With ``v = H^-1 w`` (the same H for both halves) this estimates ``u_bar' H^-1 w_bar``: e.g. r = a' H^-1 g
+    from ``(g_A, g_B, p_A, p_B)`` with ``p = H^-1 a``, or s = a' H^-1 a from ``(a_A, a_B, p_A, p_B)``.
+
+    :param u_a: u on half A
+    :param u_b: u on half B
+    :param v_a: v on half A
+    :param v_b: v on half B
+    """
+    return 0.5 * (float(th.dot(u_a, v_b)) + float(th.dot(u_b, v_a)))
+
+
 def pcpo_projection(
     x: th.Tensor,
     p: th.Tensor | None,
@@ -55,6 +79,8 @@ def pcpo_projection(
     b: float,
     target_kl: float,
     kind: str = "kl",
+    r: float | None = None,
+    s: float | None = None,
 ) -> th.Tensor:
     """
     One PCPO update: the TRPO step, then its projection onto the linearised constraint half-space
@@ -79,29 +105,55 @@ def pcpo_projection(
     :param b: constraint value at the current policy (positive: violated)
     :param target_kl: trust region delta of the TRPO step
     :param kind: "kl" (project in the Fisher metric) or "l2" (Euclidean)
+    :param r: the estimate of ``a . x`` that decides the projection and sizes it (None: ``a . x`` itself, the
+        in-sample product; :func:`cross_fitted_product` gives an unbiased one)
+    :param s: the estimate of the metric's ``a' M^-1 a`` that sizes the correction (``a . p`` for "kl", ``a . a``
+        for "l2"; None: in-sample). A non-positive estimate falls back to the in-sample one.
     :return: the parameter change theta_{k+1} - theta_k
     """
     if kind not in PROJECTIONS:
         raise ValueError(f"Unknown projection {kind!r}: use one of {PROJECTIONS}.")
     step = trpo_step_size(x, g, target_kl)
     d_half = step * x
-    violation = step * float(th.dot(a, x)) + b
+    violation = step * (float(th.dot(a, x)) if r is None else r) + b
     if violation <= 0.0:
         return d_half
     if kind == "kl":
         if p is None:
             raise ValueError("The KL projection of an active constraint needs p = H^-1 a.")
-        s = float(th.dot(a, p))
-        return d_half - (violation / s) * p if s > 0.0 else d_half
-    aa = float(th.dot(a, a))
-    return d_half - (violation / aa) * a if aa > 0.0 else d_half
+        direction, in_sample = p, float(th.dot(a, p))
+    else:
+        direction, in_sample = a, float(th.dot(a, a))
+    size = s if s is not None and s > 0.0 else in_sample
+    return d_half - (violation / size) * direction if size > 0.0 else d_half
 
 
-def projection_is_active(x: th.Tensor, g: th.Tensor, a: th.Tensor, b: float, target_kl: float) -> bool:
+def predicted_violation(x: th.Tensor, g: th.Tensor, b: float, target_kl: float, r: float) -> float:
     """
+    The linearised constraint after the TRPO step, ``sqrt(2 delta / g.x) r + b`` (> 0: the step violates it).
+
+    :param r: the estimate of ``a . x`` (in-sample, or :func:`cross_fitted_product`)
+    """
+    return trpo_step_size(x, g, target_kl) * r + b
+
+
+def projection_is_active(
+    x: th.Tensor, g: th.Tensor, a: th.Tensor, b: float, target_kl: float, r: float | None = None
+) -> bool:
+    """
+    :param r: the estimate of ``a . x`` (None: ``a . x`` itself, in-sample)
     :return: whether the TRPO step violates the linearised constraint (so p = H^-1 a is needed)
     """
-    return trpo_step_size(x, g, target_kl) * float(th.dot(a, x)) + b > 0.0
+    return predicted_violation(x, g, b, target_kl, float(th.dot(a, x)) if r is None else r) > 0.0
+
+
+def recovery_step(p: th.Tensor, a: th.Tensor, kl_bound: float) -> th.Tensor:
+    """
+    A pure step down the cost in the Fisher metric, ``-sqrt(2 kl_bound / a.p) p`` with ``p = H^-1 a`` (CPO's
+    recovery), whose quadratic KL model is ``kl_bound``; zeros when ``a . p`` is not positive.
+    """
+    s = float(th.dot(a, p))
+    return -math.sqrt(2.0 * kl_bound / s) * p if s > 0.0 and math.isfinite(s) else th.zeros_like(p)
 
 
 def quadratic_kl(d: th.Tensor, hessian_vector_product_d: th.Tensor) -> float:

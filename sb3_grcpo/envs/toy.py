@@ -158,3 +158,48 @@ class RunWalkStopEnv(ElapsedTimeEnv):
         terminated = action == 2
         truncated = not terminated and self._t >= self.horizon
         return self._obs(), self.REWARDS[action], terminated, truncated, {"cost": self.COSTS[action]}
+
+
+class SharedNoiseEnv(gym.Env):
+    """
+    Reward and cost that depend on different action dimensions but share an exogenous noise, so the true
+    first-order effect of a reward step on the cost is 0 while the per-sample advantages are correlated.
+
+    Each step the observation is fresh noise (``obs_dim`` standard normals, nothing to learn from), and a coin
+    xi in {0, 1} is tossed that nothing controls. Reward ``-(a_0 - 1)^2 - xi``; cost ``1[a_1 > 0] + xi``: a costly
+    step is a low-reward step. Episodes are ``horizon`` steps (a time-out). For a Gaussian policy the expected
+    cost per step is exact: ``0.5 + E_o[Phi(mu_1(o) / sigma_1)]`` (:func:`expected_shared_noise_cost`).
+    """
+
+    def __init__(self, obs_dim: int = 32, horizon: int = 50):
+        self.obs_dim, self.horizon = obs_dim, horizon
+        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        self.action_space = spaces.Box(-3.0, 3.0, (2,), np.float32)
+        self._t = 0
+
+    def _obs(self) -> np.ndarray:
+        return self.np_random.standard_normal(self.obs_dim).astype(np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self._t += 1
+        xi = float(self.np_random.integers(0, 2))
+        reward = -((float(action[0]) - 1.0) ** 2) - xi
+        cost = float(action[1] > 0.0) + xi
+        return self._obs(), reward, False, self._t >= self.horizon, {"cost": cost}
+
+
+def expected_shared_noise_cost(model, obs_dim: int = 32, n_observations: int = 4096, seed: int = 0) -> float:
+    """The exact expected cost per step of ``model``'s Gaussian policy on :class:`SharedNoiseEnv`, over
+    ``n_observations`` fresh observations: ``0.5 + mean_o Phi(mu_1(o) / sigma_1)``."""
+    import torch as th
+
+    observations = np.random.default_rng(seed).standard_normal((n_observations, obs_dim)).astype(np.float32)
+    with th.no_grad():
+        distribution = model.policy.get_distribution(th.as_tensor(observations)).distribution
+        mean, std = distribution.mean[:, 1], distribution.stddev[:, 1]
+        return 0.5 + float(th.distributions.Normal(0.0, 1.0).cdf(mean / std).mean())

@@ -23,7 +23,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples
+from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples, cross_fit_halves
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint
 from sb3_grcpo.common.costs import (
     DEFAULT_COST_MEASURE,
@@ -38,11 +38,15 @@ from sb3_grcpo.common.costs import (
 )
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.common.projection import (
+    PROJECTION_ESTIMATES,
     PROJECTIONS,
+    cross_fitted_product,
     pcpo_projection,
-    projection_is_active,
+    predicted_violation,
     quadratic_kl,
+    recovery_step,
     solve_fisher_system,
+    trpo_step_size,
 )
 from sb3_grcpo.common.source import (
     SourceCheckpoint,
@@ -67,9 +71,21 @@ class SurrogateBatch(NamedTuple):
     old_distribution: Any
 
 
+class HalfGradients(NamedTuple):
+    """The surrogate gradients on each half of a rollout (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`), and
+    half A's share of the samples (g = share * g_A + (1 - share) * g_B, likewise a)."""
+
+    g_a: th.Tensor
+    g_b: th.Tensor
+    a_a: th.Tensor
+    a_b: th.Tensor
+    share_a: float
+
+
 class PolicyGradients(NamedTuple):
     """What one batch gives an update: the batch as the surrogates read it, the reward surrogate's value, the
-    actor parameters, the surrogate gradients g (reward) and a (cost), and v -> H v."""
+    actor parameters, the surrogate gradients g (reward) and a (cost), v -> H v, and the gradients of each half
+    of the rollout (None unless the projection is cross-fitted)."""
 
     batch: SurrogateBatch
     reward_surrogate: float
@@ -77,6 +93,23 @@ class PolicyGradients(NamedTuple):
     g: th.Tensor
     a: th.Tensor
     hvp: Callable[..., th.Tensor]
+    halves: HalfGradients | None = None
+
+
+class ConstraintEstimates(NamedTuple):
+    """The inner products of one update's projection, as decided (``r``, ``s``) and in sample.
+
+    :param r: the estimate of a_eff' H^-1 g that decides the projection (cross-fitted or in-sample)
+    :param s: the estimate of a_eff' H^-1 a_eff that sizes the correction (None: in-sample)
+    :param r_in_sample: a_eff . x on the whole rollout
+    :param signal_share: the cross-fitted s over the in-sample one (nan in sample): how much of |a|^2 in the
+        Fisher metric is the cost gradient rather than noise
+    """
+
+    r: float
+    s: float | None
+    r_in_sample: float
+    signal_share: float
 
 
 def line_search_accepts(
@@ -170,7 +203,15 @@ class PCPO(OnPolicyAlgorithm):
         spread grows)
     :param target_kl: delta, the trust region of the TRPO step
     :param max_projection_kl: Cap on the KL of the whole projected step (default ``5 * target_kl``):
-        from an infeasible start PCPO's projection alone can move far
+        from an infeasible start PCPO's projection alone can move far. With ``projection_estimate="cross_fit"``,
+        a correction that alone exceeds the cap becomes a pure recovery step of that KL (as CPO's), instead
+        of the whole step being shrunk (which shrinks the correction with it and leaves the constraint violated)
+    :param projection_estimate: how the projection test ``b + a . d > 0`` and the size of its correction are
+        estimated: "cross_fit" (default) splits the rollout into two halves that keep trajectories together
+        (half of the envs each, or the first and second half of the steps) and pairs each half's gradient with
+        the other half's, so the noise that g and a share (a tilted step is a low-reward step) does not decide
+        the projection; "in_sample" uses the whole rollout's g and a together, as the PCPO paper, its code and
+        every published PCPO do (this package's update before the cross-fitted one, bit for bit)
     :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
     :param cg_damping: Damping added to the Fisher-vector products
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
@@ -216,6 +257,7 @@ class PCPO(OnPolicyAlgorithm):
         projection: str = "kl",
         target_kl: float = 0.01,
         max_projection_kl: float | None = None,
+        projection_estimate: str = PROJECTION_ESTIMATES[0],
         cg_max_steps: int = 15,
         cg_damping: float = 0.1,
         line_search_shrinking_factor: float = 0.8,
@@ -239,6 +281,11 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"cost_limit must be a finite episode cost >= 0, got {cost_limit!r}.")
         if target_kl <= 0:
             raise ValueError(f"target_kl must be > 0, got {target_kl!r}.")
+        if projection_estimate not in PROJECTION_ESTIMATES:
+            raise ValueError(
+                f"Unknown projection_estimate {projection_estimate!r}: use one of {list(PROJECTION_ESTIMATES)} (default "
+                f"{PROJECTION_ESTIMATES[0]!r}; 'in_sample' is the papers' form)."
+            )
         if max_projection_kl is not None and max_projection_kl < target_kl:
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
         if cost_window is not None and cost_window < 1:
@@ -311,6 +358,7 @@ class PCPO(OnPolicyAlgorithm):
         self.projection = projection
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
+        self.projection_estimate = projection_estimate
         self.cg_max_steps = cg_max_steps
         self.cg_damping = cg_damping
         self.line_search_shrinking_factor = line_search_shrinking_factor
@@ -640,12 +688,18 @@ class PCPO(OnPolicyAlgorithm):
         """
         return flat_grad((grad_kl * vector).sum(), params, retain_graph=retain_graph) + self.cg_damping * vector
 
-    def _surrogates(self, batch: SurrogateBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """:return: reward surrogate, cost surrogate (per-step means) and the mean KL to the old policy."""
+    def _surrogate_terms(self, batch: SurrogateBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:return: the per-sample reward and cost surrogate terms (advantage times probability ratio) and the mean
+        KL to the old policy."""
         distribution = self.policy.get_distribution(batch.data.observations)
         ratio = th.exp(distribution.log_prob(batch.actions) - batch.data.old_log_prob)
         kl_div = kl_divergence(distribution, batch.old_distribution).mean()
-        return (batch.advantages * ratio).mean(), (batch.cost_advantages * ratio).mean(), kl_div
+        return batch.advantages * ratio, batch.cost_advantages * ratio, kl_div
+
+    def _surrogates(self, batch: SurrogateBatch) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:return: reward surrogate, cost surrogate (per-step means) and the mean KL to the old policy."""
+        reward_terms, cost_terms, kl_div = self._surrogate_terms(batch)
+        return reward_terms.mean(), cost_terms.mean(), kl_div
 
     @staticmethod
     def _set_flat(params: list[nn.Parameter], originals: list[th.Tensor], flat_step: th.Tensor) -> None:
@@ -672,15 +726,38 @@ class PCPO(OnPolicyAlgorithm):
         with th.no_grad():
             old_distribution = copy.copy(self.policy.get_distribution(data.observations))
         batch = SurrogateBatch(data, actions, advantages, cost_advantages, old_distribution)
-        reward_surrogate, cost_surrogate, kl_div = self._surrogates(batch)
-        actor_params, grad_kl = self._actor_parameters(kl_div)
+        if self.projection_estimate == "in_sample":
+            reward_surrogate, cost_surrogate, kl_div = self._surrogates(batch)
+            actor_params, grad_kl = self._actor_parameters(kl_div)
+            g = flat_grad(reward_surrogate, actor_params, retain_graph=True)
+            a = flat_grad(cost_surrogate, actor_params, retain_graph=True)
+            halves = None
+        else:
+            # One surrogate graph, its per-sample terms summed over each half: g_A, g_B, a_A, a_B; g and a are their
+            # sample-weighted means (the whole rollout's gradients).
+            reward_terms, cost_terms, kl_div = self._surrogate_terms(batch)
+            reward_surrogate = reward_terms.mean()
+            actor_params, grad_kl = self._actor_parameters(kl_div)
+            in_a = cross_fit_halves(data.positions, self.n_steps, self.n_envs)
+            share_a = float(in_a.float().mean())
+            if not 0.0 < share_a < 1.0:
+                raise ValueError("cross_fit needs a rollout of at least 2 steps (n_steps * n_envs >= 2).")
+            half_gradients = [
+                flat_grad(terms[mask].mean(), actor_params, retain_graph=True)
+                for terms in (reward_terms, cost_terms)
+                for mask in (in_a, ~in_a)
+            ]
+            halves = HalfGradients(*half_gradients, share_a=share_a)
+            g = share_a * halves.g_a + (1.0 - share_a) * halves.g_b
+            a = share_a * halves.a_a + (1.0 - share_a) * halves.a_b
         return PolicyGradients(
             batch=batch,
             reward_surrogate=reward_surrogate.item(),
             actor_params=actor_params,
-            g=flat_grad(reward_surrogate, actor_params, retain_graph=True),
-            a=flat_grad(cost_surrogate, actor_params, retain_graph=True),
+            g=g,
+            a=a,
             hvp=partial(self.hessian_vector_product, actor_params, grad_kl),
+            halves=halves,
         )
 
     def train(self) -> None:
@@ -698,23 +775,33 @@ class PCPO(OnPolicyAlgorithm):
         b = linearization.b
 
         x = solve_fisher_system(hvp, g, max_iter=self.cg_max_steps)
-        active = linearization.recovery or projection_is_active(x, g, a_eff, b, self.target_kl)
+        estimates, p = self.constraint_estimates(terms, x, a_eff, linearization.gradient_scale)
+        prediction = predicted_violation(x, g, b, self.target_kl, estimates.r)
+        active = linearization.recovery or prediction > 0.0
+        capped_recovery = False
         if linearization.recovery:
             # A violated constraint with a flat map: a pure natural-gradient step down the cost. Its
             # direction comes from the unscaled cost gradient a (a_eff = slope * T * a is ~0 here).
             p = solve_fisher_system(hvp, a, max_iter=self.cg_max_steps)
-            s = float(th.dot(a, p))
-            step = -math.sqrt(2.0 * self.target_kl / s) * p if s > 0 else th.zeros_like(x)
+            step = recovery_step(p, a, self.target_kl)
         else:
-            p = solve_fisher_system(hvp, a_eff, max_iter=self.cg_max_steps) if active and self.projection == "kl" else None
-            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection)
+            if p is None and active and self.projection == "kl":
+                p = solve_fisher_system(hvp, a_eff, max_iter=self.cg_max_steps)
+            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection, r=estimates.r, s=estimates.s)
 
         kl_bound = self.projection_kl_bound if active else self.target_kl
+        if active and not linearization.recovery and terms.halves is not None and p is not None:
+            # The correction alone beyond the cap: shrinking the whole step would shrink it too and leave the
+            # constraint violated; a pure recovery step of the cap's KL goes down the cost instead (CPO's).
+            correction = step - trpo_step_size(x, g, self.target_kl) * x
+            if quadratic_kl(correction, hvp(correction, retain_graph=True)) > kl_bound:
+                step, capped_recovery = recovery_step(p, a_eff, kl_bound), True
         projection_kl_raw = quadratic_kl(step, hvp(step, retain_graph=False))
         if projection_kl_raw > kl_bound:
             step = step * math.sqrt(kl_bound / projection_kl_raw)
 
-        accepted_fraction, kl_taken = self._backtrack(terms, step, kl_bound, active, linearization.recovery)
+        recovery = linearization.recovery or capped_recovery
+        accepted_fraction, kl_taken = self._backtrack(terms, step, kl_bound, active, recovery)
         if accepted_fraction == 0.0:
             self._n_rejected_updates += 1
 
@@ -739,7 +826,12 @@ class PCPO(OnPolicyAlgorithm):
                 "cost_window_episodes": measurement.n_episodes,
                 "b": b,
                 "projection_active": float(active),
+                "violated_unprojected": float(b > 0.0 and not active),
                 "recovery": float(linearization.recovery),
+                "capped_recovery": float(capped_recovery),
+                "constraint_prediction": prediction,
+                "constraint_prediction_in_sample": predicted_violation(x, g, b, self.target_kl, estimates.r_in_sample),
+                "a_signal_share": estimates.signal_share,
                 "projection_kl_raw": projection_kl_raw,
                 "kl": kl_taken,
                 "step_fraction": accepted_fraction,
@@ -747,6 +839,42 @@ class PCPO(OnPolicyAlgorithm):
                 "rejected_update_share": self._n_rejected_updates / (self._n_updates or 1),
             }
         )
+
+    def constraint_estimates(
+        self, terms: PolicyGradients, x: th.Tensor, a_eff: th.Tensor, gradient_scale: float
+    ) -> tuple[ConstraintEstimates, th.Tensor | None]:
+        """
+        The inner products that decide the projection (``r``, an estimate of a_eff' H^-1 g) and size its
+        correction (``s``, of the metric's a_eff' M^-1 a_eff), with ``a_eff = gradient_scale * a``.
+
+        In sample (``projection_estimate="in_sample"``): ``r = a_eff . x`` and the in-sample s. Cross-fitted: each
+        half's a_eff is solved with the whole rollout's Fisher, ``p_A = H^-1 a_A``, ``p_B = H^-1 a_B``, and every
+        product pairs one half with the other (:func:`~sb3_grcpo.common.projection.cross_fitted_product`), so the
+        noise g and a share leaves them unbiased.
+
+        :param terms: the update's gradients (with :class:`HalfGradients` when cross-fitted)
+        :param x: H^-1 g
+        :param a_eff: the whole rollout's ``gradient_scale * a``
+        :param gradient_scale: the linearisation's factor on a
+        :return: the estimates, and H^-1 a_eff where it was solved for them (None in sample, where it is solved
+            only when the projection is active)
+        """
+        r_in_sample = float(th.dot(a_eff, x))
+        halves = terms.halves
+        if halves is None:
+            return ConstraintEstimates(r_in_sample, None, r_in_sample, math.nan), None
+        a_a, a_b = gradient_scale * halves.a_a, gradient_scale * halves.a_b
+        p_a = solve_fisher_system(terms.hvp, a_a, max_iter=self.cg_max_steps)
+        p_b = solve_fisher_system(terms.hvp, a_b, max_iter=self.cg_max_steps)
+        r = cross_fitted_product(halves.g_a, halves.g_b, p_a, p_b)
+        s_kl = cross_fitted_product(a_a, a_b, p_a, p_b)
+        # the correction's direction is PCPO's own, the whole rollout's H^-1 a_eff (a truncated conjugate gradient
+        # is not linear in its right-hand side, so the halves' mean is not it)
+        p = solve_fisher_system(terms.hvp, a_eff, max_iter=self.cg_max_steps)
+        s_in_sample = float(th.dot(a_eff, p))
+        s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
+        signal_share = s_kl / s_in_sample if s_in_sample > 0.0 else math.nan
+        return ConstraintEstimates(r, s, r_in_sample, signal_share), p
 
     def _log_update(self, values: dict[str, float | str]) -> None:
         """Record one update's figures as ``train/<name>``, then the constraint's own, the action std and the
