@@ -187,13 +187,14 @@ def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results,
     out = tmp_path / "report"
     assert run_cli("report", "--out", str(out), *args) == 0
     table = pd.read_csv(out / "robustness_table.csv")
-    assert list(table["method"]) == ["trpo", "pcpo", "pcpo_rate"] and set(table["n_seeds"]) == {1}
+    assert list(table["method"]) == ["trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"] and set(table["n_seeds"]) == {1}
     cells = pd.read_csv(out / "cells.csv").set_index("cell")
     for row in table.itertuples():
         assert row.reward_median == pytest.approx(cells.loc[train_cell(ENV, row.method, 0).id, "eval_reward"])
         assert row.collapsed == 0  # one seed is its own median
     diagnosis = pd.read_csv(out / "robustness_diagnosis.csv")
-    assert set(diagnosis["method"]) == {"trpo", "pcpo", "pcpo_rate"} and "rollout/ep_rew_mean last" in diagnosis
+    assert set(diagnosis["method"]) == {"trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"}
+    assert "rollout/ep_rew_mean last" in diagnosis
     assert "## Robustness across seeds" in (out / "report.md").read_text() and (out / "robustness_curves.png").is_file()
 
 

@@ -93,6 +93,16 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 description="PCPO from scratch, rate measure (cost_rate_limit = pcpo.yml's cost_limit / the env's horizon)",
             ),
             Arm(
+                "pcpo_rate_in_sample",
+                "pcpo",
+                "pcpo",
+                {**RATE, "projection_estimate": "in_sample"},
+                description=(
+                    "PCPO from scratch, rate measure, the projection decided in sample (projection_estimate='in_sample': "
+                    "the papers' form and this package's earlier update)"
+                ),
+            ),
+            Arm(
                 "grpcpo",
                 "grpcpo",
                 "grpcpo",
@@ -245,10 +255,12 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                 },
             ),
             # PCPO's robustness across seeds on a task it can meet by falling: PCPO from scratch with each
-            # measure beside the unconstrained TRPO with the same settings.
+            # measure, and with the projection decided in sample, beside the unconstrained TRPO with the same
+            # settings.
             Study(
                 "robust",
-                arms=("trpo", "pcpo", "pcpo_rate"),
+                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"),
+                default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),
             ),
