@@ -59,7 +59,7 @@ def test_every_registered_arm_builds_from_its_entry_and_runs_one_update(experime
     if spec.algo == "pcpo":
         assert model._n_updates == 1 and math.isfinite(model.constrained_limit)
     if spec.algo == "grpcpo":  # Phase 1 ran on the source, then one constrained update
-        assert model._n_updates == 1 and model.phase1_done and len(model.reference_costs) == 2
+        assert model._n_updates == 1 and model.phase1_done and len(model.reference_lengths) == 2
     model.get_env().close()
 
 

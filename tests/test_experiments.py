@@ -110,7 +110,9 @@ def test_pcpo_at_the_reference_quantile_takes_the_grpcpo_cells_limit(results):
     pcpo = json.loads((root / train_cell(ENV, "pcpo_source_quantile", 0) / "result.json").read_text())
     quantile = grpcpo["grpcpo"]["reference_quantile_at_delta_target"]
     costs = grpcpo["grpcpo"]["reference_costs"]
-    assert len(costs) == 3 and min(costs) - 1e-6 <= quantile <= max(costs) + 1e-6
+    # the reference distribution: 200 resampled rollouts of the 3 Phase-1 episodes, measured as Phase 2 measures
+    assert grpcpo["grpcpo"]["reference_estimator"] == "rollout" and len(grpcpo["grpcpo"]["reference_lengths"]) == 3
+    assert len(costs) == 200 and min(costs) - 1e-6 <= quantile <= max(costs) + 1e-6
     assert pcpo["cost_limit"] == pytest.approx(quantile)
     # the result records what the constructor got: the override and the limit
     assert pcpo["hyperparams"]["cost_limit"] == pytest.approx(quantile) and pcpo["hyperparams"]["n_steps"] == 256
@@ -437,9 +439,10 @@ def test_grpcpo_with_the_rate_measure_fits_its_reference_on_cost_rates(measure_r
     assert episode["grpcpo"].get("cost_measure", "episode") == "episode"
     rates = np.asarray(rate["grpcpo"]["reference_costs"])
     lengths = np.asarray(rate["grpcpo"]["reference_lengths"])
-    # a Tilt cost counts tilted steps: each reference value is (whole tilted steps) / length, a share in [0, 1]
-    assert len(rates) == 3 and ((rates >= 0) & (rates <= 1)).all()
-    assert np.allclose(rates * lengths, np.round(rates * lengths))
+    # a Tilt cost counts tilted steps: each reference value is one simulated rollout's (whole tilted steps) / its
+    # 256 steps, a share in [0, 1], made of the 3 Phase-1 episodes
+    assert len(rates) == 200 and len(lengths) == 3 and ((rates >= 0) & (rates <= 1)).all()
+    assert np.allclose(rates * 256, np.round(rates * 256))
     quantile = rate["grpcpo"]["reference_quantile_at_delta_target"]
     assert rates.min() - 1e-6 <= quantile <= rates.max() + 1e-6
 

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 import sb3_grcpo  # noqa: F401
 from sb3_grcpo import GRPCPO
 from sb3_grcpo.envs.toy import ConstrainedBanditEnv, stochastic_episode_costs
-from sb3_grcpo.grpcpo.phase1 import ReferenceCostCallback
+from sb3_grcpo.grpcpo.phase1 import DEFAULT_N_REFERENCE_SAMPLES, ReferenceCostCallback
 
 TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)
 BANDIT = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
@@ -88,7 +88,7 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     model.logger.close()
     assert model.phase1_done and len(calls) == 1
     assert model.num_timesteps == 384  # Phase 1 steps do not count
-    assert model.reference_costs is not None and len(model.reference_costs) == 3
+    assert len(model.reference_lengths) == 3 and len(model.reference_costs) == DEFAULT_N_REFERENCE_SAMPLES
     header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
     for key in [
         "train/risk_percentile",
@@ -253,3 +253,79 @@ def test_rate_measure_fits_h_psi_on_the_reference_cost_rates(tmp_path):
     assert len(risk_cost_limit) > 0 and (risk_cost_limit < 1.0).all()
     model.plot_risk_map(tmp_path / "risk.png")
     assert (tmp_path / "risk.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("reference_estimator", ["rollout", "episode"])
+def test_the_unchanged_source_scores_the_median_percentile_of_a_reference_measured_as_phase_2_measures(
+    tmp_path, reference_estimator
+):
+    """Known answer: on FallOrRunEnv two thirds of the episodes fall (rate 0.4) and one third runs (rate 0.05),
+    whatever the policy does. Phase 2 reads one rollout's pooled rate (about 0.08), so against a reference of
+    such rollouts ("rollout", the default) the unchanged source scores a percentile of 0.5 on average, while
+    against the per-episode rates (the paper's form) it scores near 0 and eq. 15 would move delta_t before
+    anything has changed."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_grcpo.envs.toy import FallOrRunEnv
+
+    def make_env():  # the rates of the docstring on a fifth of the lengths: 10-step falls, 200-step runs
+        return FallOrRunEnv(fall_length=10, fall_cost=4, run_length=200, run_cost=10)
+
+    source = tmp_path / "source.zip"
+    PPO("MlpPolicy", make_vec_env(make_env, n_envs=1, seed=0), n_steps=64, policy_kwargs=dict(net_arch=[8])).save(source)
+    model = GRPCPO(
+        "MlpPolicy",
+        make_vec_env(make_env, n_envs=1, seed=1),
+        source=source,
+        n_steps=128,
+        batch_size=128,
+        n_reference_episodes=300,
+        cost_measure="rate",
+        reference_estimator=reference_estimator,
+        seed=1,
+    )
+    model.learn(0)  # Phase 1 alone
+    assert model.phase1_done
+    callback = CallbackList([])
+    callback.init_callback(model)
+    percentiles = []
+    for _ in range(60):  # Phase 2's own measurement of the unchanged policy, rollout after rollout
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+        percentiles.append(model.risk_network.risk_percentile(model.cost_measurement().value))
+    if reference_estimator == "rollout":
+        assert np.mean(percentiles) == pytest.approx(0.5, abs=0.1)
+        assert model.sigma_ref >= 1.0 / model.n_steps  # floored at one cost unit per rollout at the least
+    else:
+        assert np.mean(percentiles) < 0.2 and np.median(model.reference_costs) == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize("cost_measure, warm_start", [("rate", True), ("rate", "cut"), ("episode", True)])
+def test_the_cost_critics_warm_start_fits_what_training_fits(tmp_path, cost_measure, warm_start):
+    """Three reference episodes, gamma 0.5: A terminates (costs 1, 1), B terminates (0), C times out (1). Under the
+    rate measure a termination leads on to the next episode (B's return continues into C's), as the training
+    rollouts bootstrap it; under the episode measure (or warm_start_cost_critic="cut") returns stop there."""
+    from sb3_grcpo.envs.toy import ConstrainedBanditEnv
+    from sb3_grcpo.grpcpo.phase1 import ReferenceRollouts
+
+    source = tmp_path / "source.zip"
+    PPO("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), n_steps=32, policy_kwargs=dict(net_arch=[4])).save(
+        source
+    )
+    model = GRPCPO(
+        "MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), source=source, gamma=0.5,
+        cost_measure=cost_measure, warm_start_cost_critic=warm_start, n_steps=32, batch_size=32,
+    )  # fmt: skip
+    rollouts = ReferenceRollouts(
+        episode_costs=np.array([2.0, 0.0, 1.0]),
+        episode_lengths=np.array([2, 1, 1]),
+        episode_rewards=np.zeros(3),
+        observations=np.zeros((4, 1), np.float32),
+        costs=np.array([1.0, 1.0, 0.0, 1.0]),
+        episode_starts=np.array([True, False, True, True]),
+        timeouts=np.array([False, False, True]),
+        terminal_observations=[None, None, None],
+    )
+    expected = [1.625, 1.25, 0.5, 1.0] if (cost_measure, warm_start) == ("rate", True) else [1.5, 1.0, 0.0, 1.0]
+    np.testing.assert_allclose(model.warm_start_targets(rollouts), expected)
+    with pytest.raises(ValueError, match="warm_start_cost_critic must be"):
+        GRPCPO("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), source=source, warm_start_cost_critic="x")

@@ -360,3 +360,35 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
         assert violated["train/constraint_prediction_in_sample"].median() < -0.1  # what the in-sample test would see
     else:
         assert projected_share <= 0.1 and cost > limit + 0.05
+
+
+def test_the_papers_form_is_the_earlier_update_bit_for_bit(tmp_path):
+    """projection_estimate="in_sample" (and, for GRPCPO, reference_estimator="episode" with the cut warm start)
+    is the update before the cross-fitted one: the sums of the parameters after seeded runs are the numbers that
+    update gave (recorded with it, on this toy task, torch 2.13.0)."""
+    from stable_baselines3 import PPO
+
+    from sb3_grcpo import GRPCPO
+
+    sums = []
+    for measure in ("rate", "episode"):
+        env = make_vec_env(ConstrainedBanditEnv, n_envs=2, seed=0)
+        model = PCPO(
+            "MlpPolicy", env, cost_limit=4.0, cost_measure=measure, n_steps=100, batch_size=100,
+            policy_kwargs=dict(net_arch=[16]), seed=0, projection_estimate="in_sample",
+        ).learn(2000)  # fmt: skip
+        sums.append(float(th.cat([p.detach().flatten() for p in model.policy.parameters()]).double().sum()))
+    source = tmp_path / "source.zip"
+    PPO(
+        "MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), n_steps=100, batch_size=100,
+        policy_kwargs=dict(net_arch=[16]), seed=0,
+    ).learn(200).save(source)  # fmt: skip
+    for linearization in ("quantile", "chain"):
+        model = GRPCPO(
+            "MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=1), source=source, n_steps=100,
+            batch_size=100, n_reference_episodes=5, risk_linearization=linearization, seed=0,
+            projection_estimate="in_sample", reference_estimator="episode", warm_start_cost_critic="cut",
+        ).learn(1000)  # fmt: skip
+        sums.append(float(th.cat([p.detach().flatten() for p in model.policy.parameters()]).double().sum()))
+    earlier = [-0.22344998351763934, -0.22344998351763934, 1.9315831358544528, 1.7839786508120596]
+    assert sums == pytest.approx(earlier, rel=1e-12)

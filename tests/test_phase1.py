@@ -80,7 +80,7 @@ def test_collects_exactly_the_known_episodes():
 def test_phase1_leaves_the_model_as_sb3_expects_and_runs_once():
     env = _make_env(n_envs=2)
     model = _ppo(env)
-    callback = ReferenceCostCallback(6, leg_scale=1.0, cost_measure="episode")  # the paper's statistics
+    callback = ReferenceCostCallback(6, leg_scale=1.0, cost_measure="episode", reference_estimator="episode")  # the paper's
     _start_phase1(model, callback)
     result = callback.result
     assert isinstance(result, Phase1Result)

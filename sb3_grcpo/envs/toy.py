@@ -203,3 +203,41 @@ def expected_shared_noise_cost(model, obs_dim: int = 32, n_observations: int = 4
         distribution = model.policy.get_distribution(th.as_tensor(observations)).distribution
         mean, std = distribution.mean[:, 1], distribution.stddev[:, 1]
         return 0.5 + float(th.distributions.Normal(0.0, 1.0).cdf(mean / std).mean())
+
+
+class FallOrRunEnv(gym.Env):
+    """
+    Episodes of two kinds that nothing the policy does changes: with probability ``fall_share`` a short one
+    (``fall_length`` steps, ``fall_cost`` of them costing 1) and otherwise a long one (``run_length`` steps,
+    ``run_cost`` costly), the costly steps at random places. With the defaults, two thirds of the episodes fall
+    (50 steps, 20 tilted: a rate of 0.4) and one third run (1,000 steps, 50 tilted: 0.05), so the per-episode
+    median rate is 0.4 while the pooled rate of the steps, what a rollout measures, is about 0.082.
+    """
+
+    def __init__(
+        self,
+        fall_share: float = 2 / 3,
+        fall_length: int = 50,
+        fall_cost: int = 20,
+        run_length: int = 1000,
+        run_cost: int = 50,
+    ):
+        self.fall_share, self.kinds = fall_share, ((fall_length, fall_cost), (run_length, run_cost))
+        self.observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self._costs = np.zeros(0)
+        self._t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        length, n_costly = self.kinds[0] if self.np_random.random() < self.fall_share else self.kinds[1]
+        self._costs = np.zeros(length)
+        self._costs[self.np_random.choice(length, n_costly, replace=False)] = 1.0
+        self._t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        cost = float(self._costs[self._t])
+        self._t += 1
+        terminated = self._t >= len(self._costs)
+        return np.full(1, self._t / len(self._costs), np.float32), 0.0, terminated, False, {"cost": cost}

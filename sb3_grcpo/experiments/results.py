@@ -42,6 +42,8 @@ def grpcpo_info(model: Any) -> dict[str, Any]:
     info: dict[str, Any] = {
         # the measure h_psi was fitted on: reference_costs and the cost limits below are in its units
         "cost_measure": str(model.cost_measure),
+        # how reference_costs were built from the Phase-1 episodes (whose lengths are reference_lengths)
+        "reference_estimator": str(getattr(model, "reference_estimator", "episode")),
         "mu_ref": float(model.mu_ref),
         "sigma_ref": float(model.sigma_ref),
         "reference_costs": [float(c) for c in (model.reference_costs if model.reference_costs is not None else [])],

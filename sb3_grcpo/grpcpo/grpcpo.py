@@ -10,9 +10,11 @@ from sb3_grcpo.common.constraints import CostConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.grpcpo.phase1 import (
     DEFAULT_N_REFERENCE_EPISODES,
+    REFERENCE_ESTIMATORS,
     Phase1Result,
     ReferenceCostCallback,
     ReferenceLearner,
+    ReferenceRollouts,
     check_n_reference_episodes,
     restart_rollouts,
 )
@@ -73,7 +75,13 @@ class GRPCPO(PCPO, ReferenceLearner):
     :param risk_linearization: "quantile" (default) or "chain"
     :param use_risk_network: False: the "w/o generalized risk network" ablation
     :param adaptive_threshold: False: the "w/o adaptive threshold" ablation
-    :param warm_start_cost_critic: fit V_C on the Phase-1 rollouts before the first update
+    :param warm_start_cost_critic: fit V_C on the Phase-1 rollouts before the first update, on the targets training
+        fits (:meth:`warm_start_targets`); "cut": on the returns cut at every episode end, the earlier form;
+        False: no warm start
+    :param reference_estimator: how the reference distribution is built from the Phase-1 episodes: "rollout"
+        (default: the cost Phase 2 reads once per update, measured on resampled episodes shaped as one rollout,
+        so the unchanged source scores the median percentile and sigma_ref is floored at one cost unit per
+        rollout) or "episode" (each episode's own cost or cost rate, the paper's form)
     :param leg_scale: the morphology descriptor m (default: the env's ``leg_scale`` attribute)
     :param risk_fit_max_error: stop fitting h_psi once its max error against the labels is below this
     :param kwargs: everything else goes to :class:`~sb3_grcpo.pcpo.pcpo.PCPO` (``cost_limit`` is unused)
@@ -98,9 +106,10 @@ class GRPCPO(PCPO, ReferenceLearner):
         risk_linearization: str = RISK_LINEARIZATIONS[0],
         use_risk_network: bool = True,
         adaptive_threshold: bool = True,
-        warm_start_cost_critic: bool = True,
+        warm_start_cost_critic: bool | str = True,
         leg_scale: float | None = None,
         risk_fit_max_error: float = 0.05,
+        reference_estimator: str = REFERENCE_ESTIMATORS[0],
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -119,9 +128,16 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.risk_linearization = risk_linearization
         self.use_risk_network = use_risk_network
         self.adaptive_threshold = adaptive_threshold
+        if warm_start_cost_critic not in (True, False, "cut"):
+            raise ValueError(f"warm_start_cost_critic must be True, False or 'cut', got {warm_start_cost_critic!r}.")
         self.warm_start_cost_critic = warm_start_cost_critic
         self.leg_scale = leg_scale
         self.risk_fit_max_error = risk_fit_max_error
+        if reference_estimator not in REFERENCE_ESTIMATORS:
+            raise ValueError(
+                f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}."
+            )
+        self.reference_estimator = reference_estimator
         # Phase-1 outcome (saved with the model).
         self.phase1_done = False
         self.mu_ref = float("nan")
@@ -195,9 +211,33 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.constraint = self._build_constraint()
         self._constraint_state = self.constraint.state()
         if self.warm_start_cost_critic:
-            loss = self.fit_cost_critic(result.rollouts.observations, result.rollouts.discounted_cost_returns(self.gamma))
+            loss = self.fit_cost_critic(result.rollouts.observations, self.warm_start_targets(result.rollouts))
             self.logger.record("phase1/cost_critic_loss", loss)
         restart_rollouts(self)
+
+    def warm_start_targets(self, rollouts: ReferenceRollouts) -> np.ndarray:
+        """
+        The cost critic's warm-start targets on the reference episodes, as training defines V_C: the discounted
+        cost-to-go, cut at terminations under the episode measure. Under the rate measure a termination is a
+        transition to the next episode's first state (the cost process goes on), so a terminated episode's tail
+        is bootstrapped with the cost-to-go from the first step of the episode that ran next (the last episode
+        with the mean over first steps). Time-outs keep the cut return (training bootstraps them from V_C, which
+        the warm start has yet to fit).
+        """
+        if self.cost_measure != "rate" or self.warm_start_cost_critic == "cut":
+            return rollouts.discounted_cost_returns(self.gamma)
+        cut = rollouts.discounted_cost_returns(self.gamma)
+        first_returns = cut[[episode.start for episode in rollouts.episode_slices()]].astype(np.float64)
+        # the next episode's return also continues past its own termination: iterate to the fixed point
+        following = np.append(first_returns[1:], first_returns.mean())
+        for _ in range(50):
+            bootstrapped = rollouts.discounted_cost_returns(self.gamma, termination_values=following)
+            first = bootstrapped[[episode.start for episode in rollouts.episode_slices()]].astype(np.float64)
+            updated = np.append(first[1:], first.mean())
+            if np.allclose(updated, following, rtol=1e-6, atol=1e-8):
+                break
+            following = updated
+        return rollouts.discounted_cost_returns(self.gamma, termination_values=following)
 
     def plot_risk_map(self, path: str | Path) -> Path:
         """
@@ -225,6 +265,8 @@ class GRPCPO(PCPO, ReferenceLearner):
             fit_kwargs={"max_error": self.risk_fit_max_error},
             deltas={"delta_min": self.delta_min, "delta_target": self.delta_target, "delta_max": self.delta_max},
             cost_measure=self.cost_measure,
+            reference_estimator=self.reference_estimator,
+            seed=self.seed,
             verbose=self.verbose,
         )
 

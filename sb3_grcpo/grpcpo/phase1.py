@@ -51,6 +51,65 @@ Observation = np.ndarray | dict[str, np.ndarray]
 # The thresholds whose cost limits Phase 1 reports unless it is given others (GRPCPO passes its own).
 #: N, the Phase-1 episodes GRPCPO measures by default.
 DEFAULT_N_REFERENCE_EPISODES = 30
+#: How the reference distribution is built from the Phase-1 episodes:
+#: - "rollout" (default): each reference value is measured as Phase 2 measures one update's cost, from resampled
+#:   Phase-1 episodes (:func:`rollout_reference_values`), so the unchanged source scores the median percentile;
+#: - "episode": each Phase-1 episode's own cost (or cost rate), the paper's form.
+REFERENCE_ESTIMATORS: tuple[str, ...] = ("rollout", "episode")
+#: How many resampled rollouts the "rollout" estimator measures.
+DEFAULT_N_REFERENCE_SAMPLES = 200
+
+
+def rollout_reference_values(
+    rollouts: "ReferenceRollouts",
+    cost_measure: str,
+    n_steps: int,
+    n_envs: int,
+    n_samples: int = DEFAULT_N_REFERENCE_SAMPLES,
+    seed: int | None = 0,
+) -> tuple[np.ndarray, float]:
+    """
+    The reference distribution of the cost Phase 2 reads once per update, made from the Phase-1 episodes: each of
+    ``n_samples`` values is one simulated rollout of ``n_envs`` streams of ``n_steps`` steps, every stream made of
+    Phase-1 episodes drawn with replacement, starting where a rollout of a running stream starts (inside an
+    episode drawn in proportion to its length, at a uniform step) and cut at the rollout's end, measured as
+    PCPO measures the rollout:
+
+    - "rate": the pooled cost per step of the rollout (its cost over its ``n_steps * n_envs`` steps);
+    - "episode": the mean cost of as many drawn episodes as one rollout finishes (``n_steps * n_envs`` over the
+      mean episode length, at least one).
+
+    Per-episode values are not what Phase 2 compares: 20 falling episodes of 50 steps with 20 tilted steps and
+    10 of 1,000 steps with 50 have a per-episode median rate of 0.40, their pooled rate is 0.082.
+
+    :return: the values, and the estimator's resolution (one cost unit per rollout, the floor of sigma_ref)
+    """
+    check_cost_measure(cost_measure)
+    rng = np.random.default_rng(seed)
+    slices = rollouts.episode_slices()
+    steps = n_steps * n_envs
+    if cost_measure == "episode":
+        per_rollout = max(1, int(round(steps / float(np.mean(rollouts.episode_lengths)))))
+        draws = rng.integers(0, rollouts.n_episodes, size=(n_samples, per_rollout))
+        return rollouts.episode_costs[draws].mean(axis=1), 1.0 / per_rollout
+    # A rollout is a window of a stream that runs on from the last one: it starts inside an episode drawn in
+    # proportion to its length, at a uniform step of it (the renewal process's stationary start).
+    lengths = rollouts.episode_lengths.astype(np.float64)
+    values = np.empty(n_samples, dtype=np.float64)
+    for sample in range(n_samples):
+        total = 0.0
+        for _ in range(n_envs):
+            first = int(rng.choice(rollouts.n_episodes, p=lengths / lengths.sum()))
+            start = slices[first].start + int(rng.integers(int(lengths[first])))
+            stream = [rollouts.costs[start : slices[first].stop]]
+            length = stream[0].shape[0]
+            while length < n_steps:
+                episode = rollouts.costs[slices[int(rng.integers(rollouts.n_episodes))]]
+                stream.append(episode)
+                length += episode.shape[0]
+            total += float(np.concatenate(stream)[:n_steps].sum())
+        values[sample] = total / steps
+    return values, 1.0 / steps
 
 
 def check_n_reference_episodes(n_reference_episodes: int) -> int:
@@ -115,7 +174,9 @@ class ReferenceRollouts:
         ends = np.cumsum(self.episode_lengths)
         return [slice(int(end - length), int(end)) for end, length in zip(ends, self.episode_lengths, strict=True)]
 
-    def discounted_cost_returns(self, gamma: float, terminal_values: np.ndarray | None = None) -> np.ndarray:
+    def discounted_cost_returns(
+        self, gamma: float, terminal_values: np.ndarray | None = None, termination_values: np.ndarray | None = None
+    ) -> np.ndarray:
         """
         Per-step discounted cost-to-go, the regression targets for warm-starting a cost critic V_C:
         ``G_t = c_t + gamma G_{t+1}`` within each episode, ``G`` after the last step = 0.
@@ -127,6 +188,8 @@ class ReferenceRollouts:
 
         :param gamma: discount factor in [0, 1]
         :param terminal_values: optional V_C(terminal observation) per episode, shape (N,)
+        :param termination_values: optional value after the last step of each episode that terminated (not timed
+            out), shape (N,): what a cost process that goes on past a termination (the rate measure) bootstraps
         :return: the targets, shape (T,), float32
         """
         if not 0.0 <= gamma <= 1.0:
@@ -137,9 +200,19 @@ class ReferenceRollouts:
                 raise ValueError(
                     f"terminal_values needs one value per episode ({self.n_episodes}), got {terminal_values.shape[0]}."
                 )
+        if termination_values is not None:
+            termination_values = np.asarray(termination_values, dtype=np.float64).reshape(-1)
+            if termination_values.shape[0] != self.n_episodes:
+                raise ValueError(
+                    f"termination_values needs one value per episode ({self.n_episodes}), got "
+                    f"{termination_values.shape[0]}."
+                )
         returns = np.zeros(self.n_steps, dtype=np.float64)
         for index, episode in enumerate(self.episode_slices()):
-            running = float(terminal_values[index]) if terminal_values is not None and self.timeouts[index] else 0.0
+            if self.timeouts[index]:
+                running = float(terminal_values[index]) if terminal_values is not None else 0.0
+            else:
+                running = float(termination_values[index]) if termination_values is not None else 0.0
             for step in range(episode.stop - 1, episode.start - 1, -1):
                 running = self.costs[step] + gamma * running
                 returns[step] = running
@@ -160,6 +233,9 @@ class Phase1Result:
     :param deltas: the thresholds behind ``cost_limits``
     :param cost_measure: what h_psi was fitted on: the reference episode costs ("episode") or their
         cost rates ("rate")
+    :param reference_values: the reference distribution h_psi was fitted on, in the measure's units
+        (:data:`REFERENCE_ESTIMATORS`)
+    :param reference_estimator: how it was built from the episodes ("rollout" or "episode")
     """
 
     rollouts: ReferenceRollouts
@@ -169,11 +245,8 @@ class Phase1Result:
     cost_limits: dict[str, float]
     deltas: dict[str, float]
     cost_measure: str = DEFAULT_COST_MEASURE
-
-    @property
-    def reference_values(self) -> np.ndarray:
-        """The reference distribution h_psi was fitted on (episode costs or cost rates)."""
-        return self.rollouts.measure_values(self.cost_measure)
+    reference_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    reference_estimator: str = "episode"
 
 
 @contextlib.contextmanager
@@ -333,10 +406,13 @@ def run_reference_phase(
     deterministic: bool = False,
     max_steps: int | None = None,
     cost_measure: str = DEFAULT_COST_MEASURE,
+    rollout_shape: tuple[int, int] | None = None,
+    n_reference_samples: int = DEFAULT_N_REFERENCE_SAMPLES,
+    seed: int | None = 0,
 ) -> Phase1Result:
     """
-    Phase 1 without a callback: collect the reference episodes, fit a new h_psi on their costs
-    (``cost_measure="episode"``, the paper's) or on their cost rates (``"rate"``, cost / length).
+    Phase 1 without a callback: collect the reference episodes, fit a new h_psi on the reference distribution
+    of their costs (``cost_measure="episode"``, the paper's) or cost rates (``"rate"``).
 
     :param policy: pi_ref (anything with SB3's ``predict``)
     :param env: the target VecEnv (a VecNormalize in it is frozen meanwhile)
@@ -348,6 +424,11 @@ def run_reference_phase(
     :param deterministic: deterministic reference actions (default: sampled, as in training)
     :param max_steps: bound on the vectorised steps of the collection
     :param cost_measure: "episode" or "rate": the reference distribution h_psi is fitted on
+    :param rollout_shape: ``(n_steps, n_envs)`` of the training rollout: the reference distribution is then the
+        one Phase 2 reads (:func:`rollout_reference_values`, sigma_ref floored at its resolution); None: each
+        episode's own value (the paper's form)
+    :param n_reference_samples: the resampled rollouts of that distribution
+    :param seed: the resampling's seed
     :return: rollouts, fit, network and cost limits
     """
     n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
@@ -356,8 +437,17 @@ def run_reference_phase(
     rollouts = collect_reference_episodes(
         policy, env, int(n_reference_episodes), deterministic=deterministic, max_steps=max_steps
     )
+    fit_kwargs = dict(fit_kwargs or {})
+    if rollout_shape is None:
+        reference_values, estimator = rollouts.measure_values(cost_measure), "episode"
+    else:
+        reference_values, resolution = rollout_reference_values(
+            rollouts, cost_measure, *rollout_shape, n_samples=n_reference_samples, seed=seed
+        )
+        estimator = "rollout"
+        fit_kwargs.setdefault("min_sigma", resolution)
     network = GeneralizedRiskNetwork(**(risk_network_kwargs or {}))
-    fit = fit_risk_network(network, rollouts.measure_values(cost_measure), leg_scale, **(fit_kwargs or {}))
+    fit = fit_risk_network(network, reference_values, leg_scale, **fit_kwargs)
     cost_limits = {}
     for name, delta in deltas.items():
         with warnings.catch_warnings(record=True) as caught:
@@ -373,6 +463,8 @@ def run_reference_phase(
         cost_limits=cost_limits,
         deltas=deltas,
         cost_measure=cost_measure,
+        reference_values=np.asarray(reference_values, dtype=np.float64),
+        reference_estimator=estimator,
     )
 
 
@@ -459,6 +551,11 @@ class ReferenceCostCallback(BaseCallback):
         ``delta_min``, ``delta_target``, ``delta_max``); None: 0.1, 0.5 and 0.9 under those names
     :param cost_measure: what h_psi is fitted on: the reference episode costs ("episode", the paper's)
         or their cost rates ("rate"); the cost limits are then in those units
+    :param reference_estimator: "rollout" (default): the reference distribution is the cost Phase 2 reads once
+        per update, measured on resampled reference episodes shaped as the model's rollout (``n_steps`` x
+        ``n_envs``; :func:`rollout_reference_values`); "episode": each reference episode's own cost (the paper's;
+        also what a model without ``n_steps`` gets)
+    :param seed: seed of the resampling (None: the model's seed)
     :param verbose: 1: print a summary
     """
 
@@ -474,9 +571,18 @@ class ReferenceCostCallback(BaseCallback):
         plot_path: str | Path | None = None,
         deltas: dict[str, float] | None = None,
         cost_measure: str = DEFAULT_COST_MEASURE,
+        reference_estimator: str = REFERENCE_ESTIMATORS[0],
+        seed: int | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
+        if reference_estimator not in REFERENCE_ESTIMATORS:
+            raise ValueError(
+                f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)} "
+                f"(default {REFERENCE_ESTIMATORS[0]!r}; 'episode' is the paper's form)."
+            )
+        self.reference_estimator = reference_estimator
+        self.seed = seed
         if leg_scale is not None and not math.isfinite(float(leg_scale)):
             raise ValueError(f"leg_scale must be a finite number or None, got {leg_scale}.")
         self.n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
@@ -534,6 +640,8 @@ class ReferenceCostCallback(BaseCallback):
             deterministic=self.deterministic,
             max_steps=self.max_steps,
             cost_measure=self.cost_measure,
+            rollout_shape=self._rollout_shape(),
+            seed=self.seed if self.seed is not None else getattr(self.model, "seed", None),
         )
         self._report(result)
         if self.plot_path is not None:
@@ -549,6 +657,14 @@ class ReferenceCostCallback(BaseCallback):
             learner.install_reference(result)
         else:
             restart_rollouts(self.model)
+
+    def _rollout_shape(self) -> tuple[int, int] | None:
+        """``(n_steps, n_envs)`` of the model's rollout for the "rollout" estimator; None for "episode" (or a model
+        that has no rollout of fixed length)."""
+        n_steps = getattr(self.model, "n_steps", None)
+        if self.reference_estimator != "rollout" or n_steps is None:
+            return None
+        return int(n_steps), int(self.model.n_envs)
 
     def _report(self, result: Phase1Result) -> None:
         fit, rollouts = result.fit, result.rollouts
