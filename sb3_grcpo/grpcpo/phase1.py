@@ -82,6 +82,11 @@ def rollout_reference_values(
     Per-episode values are not what Phase 2 compares: 20 falling episodes of 50 steps with 20 tilted steps and
     10 of 1,000 steps with 50 have a per-episode median rate of 0.40, their pooled rate is 0.082.
 
+    The estimator is discrete (a count of cost units over the rollout), so the values are spread uniformly over
+    one resolution step (a randomised percentile): a tie then ranks in the middle of its group, and a source that
+    never incurs cost gives a reference one cost unit wide around 0 instead of a point, so the limit means "no
+    worse than a source that never tilts", measured at the estimator's resolution.
+
     :return: the values, and the estimator's resolution (one cost unit per rollout, the floor of sigma_ref)
     """
     check_cost_measure(cost_measure)
@@ -91,7 +96,8 @@ def rollout_reference_values(
     if cost_measure == "episode":
         per_rollout = max(1, int(round(steps / float(np.mean(rollouts.episode_lengths)))))
         draws = rng.integers(0, rollouts.n_episodes, size=(n_samples, per_rollout))
-        return rollouts.episode_costs[draws].mean(axis=1), 1.0 / per_rollout
+        resolution = 1.0 / per_rollout
+        return rollouts.episode_costs[draws].mean(axis=1) + resolution * (rng.random(n_samples) - 0.5), resolution
     # A rollout is a window of a stream that runs on from the last one: it starts inside an episode drawn in
     # proportion to its length, at a uniform step of it (the renewal process's stationary start).
     lengths = rollouts.episode_lengths.astype(np.float64)
@@ -109,7 +115,8 @@ def rollout_reference_values(
                 length += episode.shape[0]
             total += float(np.concatenate(stream)[:n_steps].sum())
         values[sample] = total / steps
-    return values, 1.0 / steps
+    resolution = 1.0 / steps
+    return values + resolution * (rng.random(n_samples) - 0.5), resolution
 
 
 def check_n_reference_episodes(n_reference_episodes: int) -> int:
@@ -641,7 +648,7 @@ class ReferenceCostCallback(BaseCallback):
             max_steps=self.max_steps,
             cost_measure=self.cost_measure,
             rollout_shape=self._rollout_shape(),
-            seed=self.seed if self.seed is not None else getattr(self.model, "seed", None),
+            seed=self._resampling_seed(),
         )
         self._report(result)
         if self.plot_path is not None:
@@ -657,6 +664,12 @@ class ReferenceCostCallback(BaseCallback):
             learner.install_reference(result)
         else:
             restart_rollouts(self.model)
+
+    def _resampling_seed(self) -> int:
+        """The callback's seed, else the model's; else one drawn from NumPy's global generator (as SB3 draws what an
+        unseeded model needs), so a run seeded only globally (the zoo's tuning trials) stays reproducible."""
+        seed = self.seed if self.seed is not None else getattr(self.model, "seed", None)
+        return int(np.random.randint(2**31 - 1)) if seed is None else int(seed)
 
     def _rollout_shape(self) -> tuple[int, int] | None:
         """``(n_steps, n_envs)`` of the model's rollout for the "rollout" estimator; None for "episode" (or a model

@@ -395,10 +395,10 @@ def fit_risk_network(
     sigma_ref = float(min_sigma) if sigma_floored else sigma_raw
     if sigma_floored:
         warnings.warn(
-            f"The reference episode costs are (nearly) identical (std {sigma_raw:.3g}, mean {mu_ref:.4g}): "
-            f"sigma_ref is floored at {min_sigma:g}, so normalised costs and the risk percentile are "
-            "extremely sensitive to any cost change. Use more reference episodes or a cost that varies "
-            "under the reference policy.",
+            f"The reference costs are (nearly) identical (std {sigma_raw:.3g}, mean {mu_ref:.4g}; e.g. a source that "
+            f"never incurs cost on this body): sigma_ref is floored at {min_sigma:g} (with GRPCPO's reference measured "
+            "per rollout: one cost unit per rollout, the estimator's resolution), so the limits mean \"no worse than "
+            "the reference policy\", within about that resolution, and the risk percentile reacts to any cost change.",
             RuntimeWarning,
             stacklevel=2,
         )
