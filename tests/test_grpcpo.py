@@ -329,3 +329,33 @@ def test_the_cost_critics_warm_start_fits_what_training_fits(tmp_path, cost_meas
     np.testing.assert_allclose(model.warm_start_targets(rollouts), expected)
     with pytest.raises(ValueError, match="warm_start_cost_critic must be"):
         GRPCPO("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), source=source, warm_start_cost_critic="x")
+
+
+def test_a_source_that_never_incurs_cost_gets_a_limit_at_the_estimators_resolution_and_the_chain_form_recovers(tmp_path):
+    """The source acts at -0.45 +- 0.14 on ConstrainedBanditEnv (cost when the action is above 0): no reference
+    step costs. The reference, measured per rollout, is then one cost unit per rollout wide around 0 (sigma_ref
+    floored there, with a warning that says what the limit means), the unchanged source scores the median
+    percentile, and the chain form, pushed into recovery when fine-tuning for reward brings costs, leaves it."""
+    from sb3_grcpo.envs.toy import ConstrainedBanditEnv
+
+    source = PPO(
+        "MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), n_steps=64,
+        policy_kwargs=dict(net_arch=[8], log_std_init=-2.0), seed=0,
+    )  # fmt: skip
+    with th.no_grad():
+        source.policy.action_net.bias.fill_(-0.45)
+        source.policy.action_net.weight.zero_()
+    source.save(tmp_path / "source.zip")
+    model = GRPCPO(
+        "MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=1), source=tmp_path / "source.zip", n_steps=200,
+        batch_size=100, n_reference_episodes=10, risk_linearization="chain", cost_measure="rate", seed=0,
+    )  # fmt: skip
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    with pytest.warns(RuntimeWarning, match="no worse than"):
+        model.learn(200 * 60)
+    resolution = 1.0 / model.n_steps
+    assert model.sigma_ref == pytest.approx(resolution) and np.abs(model.reference_costs).max() <= resolution / 2
+    assert model.risk_network.risk_percentile(0.0) == pytest.approx(0.5, abs=0.05)  # the unchanged source
+    updates = pd.read_csv(tmp_path / "log" / "progress.csv").dropna(subset=["train/b"])
+    assert updates["train/recovery"].sum() > 0  # costs came, and the flat map sent it into recovery
+    assert updates["train/recovery"].tail(10).sum() == 0 and updates["train/cost_rate"].tail(5).max() <= resolution
