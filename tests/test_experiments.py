@@ -186,6 +186,8 @@ def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results,
     assert trpo["algo"] == "trpo" and "cost_measure" not in trpo and "cost_limit" not in trpo["hyperparams"]
     assert trpo["hyperparams"]["n_steps"] == 256 and trpo["hyperparams"]["target_kl"] == 0.01  # pcpo.yml's settings
     assert trpo["final_eval"]["mean_cost"] >= 0  # the cost is measured though TRPO ignores it
+    stochastic = trpo["final_eval_stochastic"]  # the policy the constraint is on, beside the deterministic one
+    assert len(stochastic["episode_costs"]) == len(trpo["final_eval"]["episode_costs"]) == 2
     out = tmp_path / "report"
     assert run_cli("report", "--out", str(out), *args) == 0
     table = pd.read_csv(out / "robustness_table.csv")
@@ -194,6 +196,9 @@ def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results,
     for row in table.itertuples():
         assert row.reward_median == pytest.approx(cells.loc[train_cell(ENV, row.method, 0).id, "eval_reward"])
         assert row.collapsed == 0  # one seed is its own median
+    assert table.loc[table["method"] == "trpo", "stochastic_cost_rate_mean"].iloc[0] == pytest.approx(
+        stochastic["mean_cost_rate"]
+    )
     diagnosis = pd.read_csv(out / "robustness_diagnosis.csv")
     assert set(diagnosis["method"]) == {"trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"}
     assert "rollout/ep_rew_mean last" in diagnosis

@@ -41,6 +41,7 @@ LOCK_POLL_SECONDS = 5.0
 #: Seed offsets of the evaluation envs (apart from the training env's seed).
 TRAINING_EVAL_SEED_OFFSET = 10_000
 ZERO_SHOT_SEED_OFFSET = 20_000
+STOCHASTIC_EVAL_SEED_OFFSET = 30_000
 
 
 def quiet_warnings() -> None:
@@ -70,6 +71,7 @@ def run_training_cell(experiment: Experiment, cell: Cell) -> None:
     sync_envs_normalization(model.get_env(), eval_env)
 
     final = evaluate_with_cost(model, eval_env, n_eval_episodes=experiment.final_eval_episodes, deterministic=True)
+    final_stochastic = stochastic_evaluation(model, env, seed, experiment.final_eval_episodes)
     evaluator.rows.append({"timesteps": int(model.num_timesteps), **{k: float(final[k]) for k in EVAL_COLUMNS[1:]}})
 
     model.save(folder / MODEL_FILE)
@@ -88,12 +90,22 @@ def run_training_cell(experiment: Experiment, cell: Cell) -> None:
         "train_seconds": train_seconds,
         "seconds": time.time() - start,
         "final_eval": final,
+        "final_eval_stochastic": final_stochastic,
         "train_last": summarize_training(recorder.rows),
         **info,
     }
     if arm(method).algo == "grpcpo":
         result["grpcpo"] = grpcpo_info(model)
     write_json(folder / RESULT_FILE, result)
+
+
+def stochastic_evaluation(model: Any, env: str, seed: int, n_episodes: int) -> dict[str, Any]:
+    """The final evaluation of the stochastic policy, the one a constraint is on (the deterministic one is the
+    paper's protocol): ``n_episodes`` on a fresh env of its own seed, with the model's observation statistics."""
+    from sb3_grcpo.evaluation import evaluate_with_cost, make_eval_env
+
+    venv = make_eval_env(env, seed + STOCHASTIC_EVAL_SEED_OFFSET, normalization=model.get_vec_normalize_env())
+    return evaluate_with_cost(model, venv, n_eval_episodes=n_episodes, deterministic=False)
 
 
 def run_zero_shot_cell(experiment: Experiment, cell: Cell) -> None:

@@ -99,6 +99,10 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
             for stem, path, _ in METRICS:
                 row[f"eval_{stem}"] = final[path]
                 row[f"train_{stem}"] = train[path]
+            if "final_eval_stochastic" in r:  # cells made before it have none (no column then)
+                stochastic = with_metrics(r["final_eval_stochastic"])
+                for stem, path, _ in METRICS:
+                    row[f"stoch_{stem}"] = stochastic[path]
             row["cost_limit"] = r.get("cost_limit", math.nan)
             row["cost_rate_limit"] = r.get("cost_rate_limit", math.nan)
             grpcpo = r.get("grpcpo", {})
@@ -265,6 +269,11 @@ def robustness_table(frame: pd.DataFrame, collapse_share: float = COLLAPSE_SHARE
             length_mean=("eval_length", "mean"),
             length_min=("eval_length", "min"),
             collapsed=("collapsed", "sum"),
+            **(
+                {"stochastic_cost_rate_mean": ("stoch_cost_rate", "mean"), "stochastic_reward_mean": ("stoch_reward", "mean")}
+                if "stoch_cost_rate" in frame
+                else {}
+            ),
         )
         .reset_index()
     )
