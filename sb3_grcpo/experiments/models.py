@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from sb3_grcpo.common.costs import DEFAULT_COST_MEASURE
 from sb3_grcpo.experiments.arms import Arm, arm
 from sb3_grcpo.experiments.cells import Experiment, is_finished, read_result, robot_of, source_dir, train_cell
 from sb3_grcpo.experiments.config import MethodSettings, check_budget, method_settings
@@ -63,7 +64,8 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
     else:
         venv = make_train_env(env, settings, seed, normalize=True)
     if spec.limit_from is not None:
-        limit_key, limit = source_quantile_limit(experiment, env, spec.name, seed, kwargs.get("cost_measure", "episode"))
+        measure = kwargs.get("cost_measure", DEFAULT_COST_MEASURE)
+        limit_key, limit = source_quantile_limit(experiment, env, spec.name, seed, measure)
         kwargs[limit_key] = limit
         info.update(cost_limit_from=train_cell(env, spec.limit_from, seed).id, **{limit_key: limit})
     model = algo_class(spec.algo)(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
