@@ -203,6 +203,12 @@ def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results,
     assert set(diagnosis["method"]) == {"trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"}
     assert "rollout/ep_rew_mean last" in diagnosis
     assert "## Robustness across seeds" in (out / "report.md").read_text() and (out / "robustness_curves.png").is_file()
+    limits = pd.read_csv(out / "limit_table.csv").set_index(["method", "seed"])  # every constrained cell, own limit
+    rate = limits.loc[("pcpo_rate", 0)]
+    assert rate["measure"] == "rate" and rate["final_limit"] == pytest.approx(0.025)
+    assert rate["within_limit"] == (rate["stochastic_cost"] <= rate["final_limit"] + rate["standard_error"])
+    assert limits.loc[("pcpo", 0), "measure"] == "episode" and limits.loc[("pcpo", 0), "final_limit"] == 25.0
+    assert "trpo" not in limits.index.get_level_values("method")
 
 
 def test_the_pipeline_ends_with_the_summary_then_where_the_full_table_is(results, capsys):
@@ -445,9 +451,11 @@ def test_grpcpo_with_the_rate_measure_fits_its_reference_on_cost_rates(measure_r
     rates = np.asarray(rate["grpcpo"]["reference_costs"])
     lengths = np.asarray(rate["grpcpo"]["reference_lengths"])
     # a Tilt cost counts tilted steps: each reference value is one simulated rollout's (whole tilted steps) / its
-    # 256 steps, a share in [0, 1], made of the 3 Phase-1 episodes
-    assert len(rates) == 200 and len(lengths) == 3 and ((rates >= 0) & (rates <= 1)).all()
-    assert np.allclose(rates * 256, np.round(rates * 256))
+    # 256 steps, made of the 3 Phase-1 episodes, spread uniformly over one count (a randomised percentile)
+    assert len(rates) == 200 and len(lengths) == 3
+    counts = rates * 256
+    offsets = counts - np.round(counts)
+    assert (counts >= -0.5).all() and (counts <= 256.5).all() and 0.2 < offsets.std() < 0.38
     quantile = rate["grpcpo"]["reference_quantile_at_delta_target"]
     assert rates.min() - 1e-6 <= quantile <= rates.max() + 1e-6
 

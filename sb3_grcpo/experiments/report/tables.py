@@ -103,6 +103,9 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
                 stochastic = with_metrics(r["final_eval_stochastic"])
                 for stem, path, _ in METRICS:
                     row[f"stoch_{stem}"] = stochastic[path]
+                n_episodes = max(len(stochastic.get("episode_costs", [])), 1)
+                row["stoch_cost_se"] = stochastic.get("std_cost", math.nan) / math.sqrt(n_episodes)
+                row["stoch_cost_rate_se"] = stochastic.get("std_cost_rate", math.nan) / math.sqrt(n_episodes)
             row["cost_limit"] = r.get("cost_limit", math.nan)
             row["cost_rate_limit"] = r.get("cost_rate_limit", math.nan)
             grpcpo = r.get("grpcpo", {})
@@ -280,6 +283,42 @@ def robustness_table(frame: pd.DataFrame, collapse_share: float = COLLAPSE_SHARE
     order = list(STUDIES["robust"].arms)
     table = table.sort_values(keys, key=lambda s: _method_order(s, order) if s.name == "method" else s, kind="stable")
     return table.reset_index(drop=True)
+
+
+def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
+    """Every constrained training cell with a stochastic final evaluation: its cost in the units of its own
+    constraint (episode cost or cost rate) against its own final limit (PCPO's ``cost_limit`` /
+    ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it within one standard error of the
+    evaluation episodes (the stochastic policy's: the one the constraint is on)."""
+    from sb3_grcpo.experiments.arms import ARMS
+
+    if cells.empty or "stoch_cost" not in cells:
+        return pd.DataFrame()
+    rows = []
+    for record in cells[(cells["kind"] == "train") & cells["stoch_cost"].notna()].to_dict("records"):
+        spec = ARMS.get(record["method"])
+        if spec is None or spec.algo not in ("pcpo", "grpcpo"):
+            continue
+        measure = str(spec.switches.get("cost_measure", "rate"))
+        if spec.algo == "grpcpo":
+            limit = record.get("cost_limit_final", math.nan)
+        else:
+            limit = record.get("cost_rate_limit" if measure == "rate" else "cost_limit", math.nan)
+        cost, se = (record["stoch_cost_rate"], record["stoch_cost_rate_se"]) if measure == "rate" else (
+            record["stoch_cost"], record["stoch_cost_se"])  # fmt: skip
+        rows.append(
+            {
+                "env": record["env"],
+                "method": record["method"],
+                "seed": record["seed"],
+                "measure": measure,
+                "final_limit": limit,
+                "stochastic_cost": cost,
+                "standard_error": se,
+                "within_limit": bool(cost <= limit + se) if not (math.isnan(limit) or math.isnan(cost)) else None,
+            }
+        )
+    return pd.DataFrame(rows)
 
 
 def cost_measure_cells(cells: pd.DataFrame) -> pd.DataFrame:

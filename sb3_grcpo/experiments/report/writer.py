@@ -30,6 +30,7 @@ from sb3_grcpo.experiments.report.tables import (
     aggregate,
     cells_frame,
     cost_measure_cells,
+    limit_table,
     load_results,
     markdown_table,
     metric_columns,
@@ -90,6 +91,21 @@ def _robustness_section(out: Path, table: pd.DataFrame, diagnosis: pd.DataFrame)
             "updates: `robustness_diagnosis.csv`.\n"
         )
     return lines
+
+
+def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
+    """Each constrained cell's stochastic final cost against its own final limit (``limit_table.csv|md``)."""
+    write_csv(out / "limit_table.csv", table)
+    markdown = table.to_markdown(index=False, floatfmt=".4g") + "\n"
+    write_atomic(out / "limit_table.md", markdown)
+    judged = table["within_limit"].dropna()
+    return [
+        "## Constrained cells against their own limits\n",
+        f"{int(judged.sum())} of {len(judged)} constrained cells end at or below their own final limit within one "
+        "standard error of the stochastic final evaluation (the policy the constraint is on); PCPO's limit is its "
+        "`cost_limit` or `cost_rate_limit`, GRPCPO's its last d_t, each in its cost measure's units.\n",
+        markdown,
+    ]
 
 
 def robot_results(roots: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
@@ -239,6 +255,9 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
             sections += [*texts, write_table(out / stem, table, keys, prefixes, extra)]
     if not robustness.empty:
         sections += _robustness_section(out, robustness, diagnosis_table(results, robustness_subset))
+    limits = limit_table(cells)
+    if not limits.empty:
+        sections += _limit_section(out, limits)
 
     bin_width = min(int(m.get("eval_freq", 10_000)) for m in manifests.values())
     figures = write_figures(out, cells, evals, trains, ablation_runs, bin_width, robustness_runs)
