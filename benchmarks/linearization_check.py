@@ -8,7 +8,8 @@ sampling errors are correlated (a tilted step is also a low-reward step), so ``a
 far from its value under an independent estimate of ``a``. For a trained cell (its ``model.zip`` and
 ``vecnormalize.pkl``) this script collects K rollouts of the final policy, computes ``a_j`` and ``d_i`` on each,
 and compares the in-sample predictions ``a_i . d_i`` with the out-of-sample ones ``a_j . d_i`` (j != i): the mean
-of those over j is an unbiased first-order estimate of what step ``d_i`` does to the cost.
+of those over j is an unbiased first-order estimate of what step ``d_i`` does to the cost. Beside them, the
+cross-fitted prediction PCPO's default makes from rollout i alone (its two halves' cross products).
 
     python benchmarks/linearization_check.py --rollouts 6 \\
         --cell runs/ant_zoo_defaults/train/AntLongLeg-v4/grpcpo_rate/seed0 \\
@@ -61,29 +62,36 @@ def load_cell(cell: Path, seed: int) -> PCPO:
     return model
 
 
-def reward_steps_and_cost_gradients(model: PCPO, n_rollouts: int) -> tuple[list[th.Tensor], list[th.Tensor], list[float]]:
+def reward_steps_and_cost_gradients(
+    model: PCPO, n_rollouts: int
+) -> tuple[list[th.Tensor], list[th.Tensor], list[float], list[float]]:
     """On each of ``n_rollouts`` fresh rollouts of the model's policy (which is not changed): the TRPO reward step
-    ``d = sqrt(2 delta / g.x) x`` with ``x = H^-1 g``, the cost surrogate gradient ``a`` and the measured cost.
+    ``d = sqrt(2 delta / g.x) x`` with ``x = H^-1 g``, the cost surrogate gradient ``a``, the measured cost, and
+    the cross-fitted prediction of ``a . d`` from that rollout alone (its two halves, as PCPO's default decides).
     """
+    model.projection_estimate = "cross_fit"  # the halves' gradients, whatever the cell trained with
     model.learn(0)  # SB3's own set-up of a run (a fresh reset of the env, the logger), no update
     callback = CallbackList([])
     callback.init_callback(model)
-    steps, cost_gradients, costs = [], [], []
+    steps, cost_gradients, costs, cross_fitted = [], [], [], []
     for _ in range(n_rollouts):
         model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
         data = next(model.rollout_buffer.get(batch_size=None))
         terms = model.policy_gradients(data)
         x = solve_fisher_system(terms.hvp, terms.g, max_iter=model.cg_max_steps)
-        steps.append((trpo_step_size(x, terms.g, model.target_kl) * x).detach())
+        step_size = trpo_step_size(x, terms.g, model.target_kl)
+        steps.append((step_size * x).detach())
         cost_gradients.append(terms.a.detach())
+        estimates, _ = model.constraint_estimates(terms, x, terms.a, 1.0)
+        cross_fitted.append(step_size * estimates.r)
         costs.append(model.cost_measurement().value)
-    return steps, cost_gradients, costs
+    return steps, cost_gradients, costs, cross_fitted
 
 
 def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float | str], pd.DataFrame]:
     """One cell's summary row and its pairs (i: the batch of the step, j: the batch of the cost gradient)."""
     model = load_cell(cell, seed)
-    steps, cost_gradients, costs = reward_steps_and_cost_gradients(model, n_rollouts)
+    steps, cost_gradients, costs, cross_fitted = reward_steps_and_cost_gradients(model, n_rollouts)
     pairs = pd.DataFrame(
         [
             {"step_batch": i, "gradient_batch": j, "predicted_cost_change": float(th.dot(cost_gradients[j], steps[i]))}
@@ -108,6 +116,8 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
         "in_sample_std": float(in_sample.std()),
         "out_of_sample_mean": float(out_of_sample.mean()),
         "out_of_sample_std": float(out_of_sample.std()),
+        "cross_fitted_mean": float(np.mean(cross_fitted)),
+        "cross_fitted_std": float(np.std(cross_fitted, ddof=1)),
         "logged_b_mean_when_violated": float(logged_b[violated].mean()) if violated.any() else float("nan"),
         "logged_violated_updates": int(activity["violated_updates"]),
         "logged_violated_unprojected": int(activity["violated_unprojected"]),

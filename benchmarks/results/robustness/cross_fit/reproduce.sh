@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# PCPO's robustness across seeds with the cross-fitted projection test (the default), beside the same PCPO with the
+# test in sample and the unconstrained TRPO: HopperLongLeg-v4, 250k steps, seeds 0-3, the runner's `robust` stage
+# (arms trpo, pcpo_rate_in_sample, pcpo_rate; settings hyperparams/pcpo.yml). Resumable: a finished cell is skipped.
+#
+#   bash benchmarks/results/robustness/cross_fit/reproduce.sh            # run (or resume), snapshot, report
+#   PART=snapshot bash ...reproduce.sh   # snapshot the cells finished so far (while workers run), then report
+#   PART=report bash ...reproduce.sh     # only the snapshot's report
+#
+# RESULTS: the results folder (default runs/robustness_xf); SEEDS (default "0 1 2 3"); WORKERS (default 1).
+set -euo pipefail
+HERE="$(cd "$(dirname "$0")" && pwd)"
+cd "$HERE/../../../.."
+RESULTS="${RESULTS:-runs/robustness_xf}"
+PART="${PART:-all}"
+S=(python -m sb3_grcpo.experiments)
+if [[ "$PART" == all ]]; then
+  # shellcheck disable=SC2086
+  "${S[@]}" robust --robots Hopper --variants LongLeg --seeds ${SEEDS:-0 1 2 3} --budget 250000 \
+    --workers "${WORKERS:-1}" --results-dir "$RESULTS"
+fi
+if [[ "$PART" != report ]]; then
+  # the snapshot: every finished cell's small files, progress.csv included (the constraint's activity)
+  mkdir -p "$HERE/cells"
+  cp "$RESULTS/manifest.json" "$HERE/cells/"
+  (cd "$RESULTS" && find train -name result.json -printf '%h\n' | while read -r cell; do
+    mkdir -p "$HERE/cells/$cell"
+    cp "$cell"/{result.json,eval.csv,train_episodes.csv,progress.csv} "$HERE/cells/$cell/"
+  done)
+fi
+"${S[@]}" report --results-dir "$HERE/cells" --out "$HERE/report"
+python benchmarks/constraint_activity.py --results-dir cross_fit="$HERE/cells" --results "$HERE/activity"
