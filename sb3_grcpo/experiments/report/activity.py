@@ -40,7 +40,8 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
     :return: ``updates``; ``violated_updates`` and ``violated_share`` (b > 0), ``projected_share``,
         ``violated_unprojected`` (updates whose constraint was violated but whose step was not projected: the
         first-order test said the step keeps or restores it), ``projected_unviolated``; ``recovery_share``,
-        ``rejected_share``; ``b_last_quarter`` (the mean b over the last quarter of the updates) and, for GRPCPO,
+        ``rejected_share``; ``b_last_quarter`` (the mean b over the last quarter of the updates); for runs that
+        logged them, ``capped_recovery_share`` and ``a_signal_share_median`` (the cross-fitted update's); for GRPCPO,
         ``risk_percentile_last_quarter`` and ``risk_threshold_last`` (delta_t after the last update)
     :raises ValueError: when no row has ``train/b`` (not a PCPO or GRPCPO run)
     """
@@ -61,6 +62,9 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
         "rejected_share": float((updates["train/step_fraction"] == 0).mean()),
         "b_last_quarter": float(last_quarter["train/b"].mean()),
     }
+    if "train/capped_recovery" in updates:  # the cross-fitted update's own figures (runs made since it)
+        row["capped_recovery_share"] = float((updates["train/capped_recovery"] > 0).mean())
+        row["a_signal_share_median"] = float(updates["train/a_signal_share"].median())
     if "train/risk_percentile" in updates:
         row["risk_percentile_last_quarter"] = float(last_quarter["train/risk_percentile"].mean())
         row["risk_threshold_last"] = float(updates["train/risk_threshold_next"].iloc[-1])
