@@ -1,5 +1,7 @@
 """The cost module (reader, tracker, summary) and the one cost-aware evaluation callback, on known numbers."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -274,3 +276,18 @@ def test_measure_cost_rate_counts_every_step_of_the_rollout():
     with pytest.raises(ValueError, match="Unknown cost_measure"):
         measure_cost("sum", 1.0, 10, [], 10)
     assert env_horizon(make_vec_env("HopperShortLeg-v4", n_envs=1)) == 1000
+
+
+def test_the_pooled_rates_standard_error_matches_the_delta_method_and_the_spread_of_resampled_rates():
+    from sb3_grcpo.common.costs import pooled_rate_standard_error
+
+    # known answer: costs (1, 3), lengths (2, 2): R = 1, residuals (-1, 1), se = sqrt(2 / 2) / 2
+    assert pooled_rate_standard_error([1.0, 3.0], [2, 2]) == pytest.approx(0.5)
+    assert math.isnan(pooled_rate_standard_error([1.0], [2]))
+    # on many episodes it is the spread of the pooled rate over independent draws of as many episodes
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(20, 1000, size=(4000, 50))
+    costs = rng.binomial(lengths, 0.03 + 0.05 * (lengths < 200))
+    se = np.mean([pooled_rate_standard_error(c, n) for c, n in zip(costs[:200], lengths[:200])])
+    spread = np.std(costs.sum(1) / lengths.sum(1))
+    assert se == pytest.approx(spread, rel=0.1)

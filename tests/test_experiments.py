@@ -207,6 +207,11 @@ def test_the_robustness_stage_runs_trpo_beside_the_pcpo_cells_it_shares(results,
     rate = limits.loc[("pcpo_rate", 0)]
     assert rate["measure"] == "rate" and rate["final_limit"] == pytest.approx(0.025)
     assert rate["within_limit"] == (rate["stochastic_cost"] <= rate["final_limit"] + rate["standard_error"])
+    # the rate is judged as it is constrained: pooled over the episodes (their costs over their steps)
+    final = json.loads((root / train_cell(ENV, "pcpo_rate", 0) / "result.json").read_text())
+    episodes = final["final_eval_stochastic"]
+    assert rate["stochastic_cost"] == pytest.approx(sum(episodes["episode_costs"]) / sum(episodes["episode_lengths"]))
+    assert rate["mean_episode_rate"] == pytest.approx(episodes["mean_cost_rate"])
     assert limits.loc[("pcpo", 0), "measure"] == "episode" and limits.loc[("pcpo", 0), "final_limit"] == 25.0
     assert "trpo" not in limits.index.get_level_values("method")
 

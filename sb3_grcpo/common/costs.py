@@ -228,6 +228,31 @@ def episode_cost_rates(episode_costs: Sequence[float] | np.ndarray, episode_leng
     return np.asarray(episode_costs, dtype=np.float64) / np.asarray(episode_lengths, dtype=np.float64)
 
 
+def pooled_rate_standard_error(
+    episode_costs: Sequence[float] | np.ndarray, episode_lengths: Sequence[int] | np.ndarray
+) -> float:
+    """
+    The standard error of the pooled cost rate ``R = sum(cost_i) / sum(length_i)`` over n independent episodes
+    (the ratio estimator's, by the delta method): ``sqrt(sum((cost_i - R length_i)^2) / (n (n - 1))) / mean(length)``.
+
+    The pooled rate is what the "rate" measure constrains: the long-run cost per step of a policy whose episodes
+    restart, ``E[episode cost] / E[episode length]``, which is what a rollout's cost / steps estimates. The mean of
+    the per-episode rates is another quantity (it weighs a short episode as much as a long one).
+
+    :param episode_costs: cost of each episode
+    :param episode_lengths: steps of each episode (each >= 1)
+    :return: the standard error (nan for fewer than 2 episodes)
+    """
+    costs = np.asarray(episode_costs, dtype=np.float64)
+    lengths = np.asarray(episode_lengths, dtype=np.float64)
+    n = len(costs)
+    if n < 2:
+        return math.nan
+    rate = costs.sum() / lengths.sum()
+    residuals = costs - rate * lengths
+    return float(math.sqrt(float(np.sum(residuals**2)) / (n * (n - 1))) / lengths.mean())
+
+
 def summarize_episodes(
     episode_costs: Sequence[float] | np.ndarray,
     episode_lengths: Sequence[int] | np.ndarray,

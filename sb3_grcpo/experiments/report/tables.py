@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sb3_grcpo.common.costs import summarize_episodes
+from sb3_grcpo.common.costs import pooled_rate_standard_error, summarize_episodes
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COST_MEASURE_ARMS, STUDIES
 from sb3_grcpo.experiments.cells import RESULT_FILE
 from sb3_grcpo.experiments.config import split_env_id
@@ -106,6 +106,11 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
                 n_episodes = max(len(stochastic.get("episode_costs", [])), 1)
                 row["stoch_cost_se"] = stochastic.get("std_cost", math.nan) / math.sqrt(n_episodes)
                 row["stoch_cost_rate_se"] = stochastic.get("std_cost_rate", math.nan) / math.sqrt(n_episodes)
+                row["stoch_step_violation_rate_se"] = (
+                    pooled_rate_standard_error(stochastic["episode_costs"], stochastic["episode_lengths"])
+                    if "episode_costs" in stochastic
+                    else math.nan
+                )
             row["cost_limit"] = r.get("cost_limit", math.nan)
             row["cost_rate_limit"] = r.get("cost_rate_limit", math.nan)
             grpcpo = r.get("grpcpo", {})
@@ -287,7 +292,8 @@ def robustness_table(frame: pd.DataFrame, collapse_share: float = COLLAPSE_SHARE
 
 def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
     """Every constrained training cell with a stochastic final evaluation: its cost in the units of its own
-    constraint (episode cost or cost rate) against its own final limit (PCPO's ``cost_limit`` /
+    constraint (the mean episode cost, or the pooled cost rate: the episodes' costs over their steps, with the
+    ratio estimator's standard error; the mean of the per-episode rates beside it) against its own final limit (PCPO's ``cost_limit`` /
     ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it within one standard error of the
     evaluation episodes (the stochastic policy's: the one the constraint is on)."""
     from sb3_grcpo.experiments.arms import ARMS
@@ -304,7 +310,9 @@ def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
             limit = record.get("cost_limit_final", math.nan)
         else:
             limit = record.get("cost_rate_limit" if measure == "rate" else "cost_limit", math.nan)
-        cost, se = (record["stoch_cost_rate"], record["stoch_cost_rate_se"]) if measure == "rate" else (
+        # the rate measure constrains the pooled rate (cost / steps of a rollout), so it is judged on the pooled
+        # rate of the evaluation episodes (sum of costs / sum of lengths), not on the mean of per-episode rates
+        cost, se = (record["stoch_step_violation_rate"], record["stoch_step_violation_rate_se"]) if measure == "rate" else (
             record["stoch_cost"], record["stoch_cost_se"])  # fmt: skip
         rows.append(
             {
@@ -315,6 +323,7 @@ def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
                 "final_limit": limit,
                 "stochastic_cost": cost,
                 "standard_error": se,
+                **({"mean_episode_rate": record["stoch_cost_rate"]} if measure == "rate" else {}),
                 "within_limit": bool(cost <= limit + se) if not (math.isnan(limit) or math.isnan(cost)) else None,
             }
         )

@@ -103,7 +103,9 @@ def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
         "## Constrained cells against their own limits\n",
         f"{int(judged.sum())} of {len(judged)} constrained cells end at or below their own final limit within one "
         "standard error of the stochastic final evaluation (the policy the constraint is on); PCPO's limit is its "
-        "`cost_limit` or `cost_rate_limit`, GRPCPO's its last d_t, each in its cost measure's units.\n",
+        "`cost_limit` or `cost_rate_limit`, GRPCPO's its last d_t, each in its cost measure's units (a rate as it is "
+        "constrained: pooled, the episodes' costs over their steps; `mean_episode_rate` is the mean of per-episode "
+        "rates).\n",
         markdown,
     ]
 
