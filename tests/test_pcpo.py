@@ -195,6 +195,8 @@ def test_nan_cost_is_refused():
         (dict(target_kl=0.0), "target_kl"),
         (dict(max_projection_kl=0.001), "max_projection_kl"),
         (dict(cost_window=0), "cost_window"),
+        (dict(cost_confidence_sigmas=-1.0), "cost_confidence_sigmas"),
+        (dict(cost_confidence_sigmas=float("nan")), "cost_confidence_sigmas"),
         (dict(cost_measure="sum"), "Unknown cost_measure"),
         (dict(cost_rate_limit=-0.1), "cost_rate_limit"),
         (dict(cost_horizon=0), "cost_horizon"),
@@ -365,7 +367,12 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
 def test_the_papers_form_is_the_earlier_update_bit_for_bit(tmp_path):
     """projection_estimate="in_sample" (and, for GRPCPO, reference_estimator="episode" with the cut warm start)
     is the update before the cross-fitted one: the sums of the parameters after seeded runs are the numbers that
-    update gave (recorded with it, on this toy task, torch 2.13.0)."""
+    update gave (recorded with it, on this toy task, torch 2.13.0).
+
+    Bit for bit on the machine that recorded them; another CPU's float32 kernels differ in the last bits, which
+    training amplifies: on an AMD EPYC machine the four sums came out 1.6e-5, 1.6e-5, 1.4e-6 and 2.3e-6 relative
+    away. Hence the tolerance of 1e-4; a change of the update moves them by far more (the cross-fitted default
+    makes the third 1.466, 24% away)."""
     from stable_baselines3 import PPO
 
     from sb3_grcpo import GRPCPO
@@ -391,4 +398,56 @@ def test_the_papers_form_is_the_earlier_update_bit_for_bit(tmp_path):
         ).learn(1000)  # fmt: skip
         sums.append(float(th.cat([p.detach().flatten() for p in model.policy.parameters()]).double().sum()))
     earlier = [-0.22344998351763934, -0.22344998351763934, 1.9315831358544528, 1.7839786508120596]
-    assert sums == pytest.approx(earlier, rel=1e-12)
+    assert sums == pytest.approx(earlier, rel=1e-4)
+
+
+def test_the_rollout_cut_at_episode_ends_gives_the_rate_its_standard_error(tmp_path):
+    """The segments partition the rollout (their costs and steps sum to its own), the rate's standard error is the
+    pooled rate's over them, and the episode measure's is the mean's over the finished episodes."""
+    from sb3_grcpo.common.costs import measure_cost, pooled_rate_standard_error
+
+    model = PCPO("MlpPolicy", make_env(n_envs=3, horizon=7), cost_measure="rate", seed=0, **TOY_KWARGS)
+    model.learn(300)  # one rollout of 3 envs x 100 steps
+    segments = model._rollout_segments
+    assert sum(cost for cost, _ in segments) == pytest.approx(model._rollout_cost)
+    assert sum(steps for _, steps in segments) == model._rollout_steps == 300
+    assert len(segments) == 3 * (100 // 7) + 3  # 14 whole episodes per env, then each env's unfinished one
+    measurement = model.cost_measurement()
+    assert measurement.standard_error == pytest.approx(pooled_rate_standard_error(*zip(*segments)))
+    assert measurement.standard_error > 0
+    episode = measure_cost("episode", model._rollout_cost, 300, model._rollout_episodes, 7.0)
+    costs = np.array([e.cost for e in model._rollout_episodes])
+    assert episode.standard_error == pytest.approx(costs.std(ddof=1) / np.sqrt(len(costs)))
+
+
+@pytest.mark.parametrize("measure", ["rate", "episode"])
+def test_a_confidence_margin_holds_the_measured_cost_plus_its_standard_errors_to_the_limit(measure, tmp_path):
+    sigmas = 2.0
+    model = PCPO(
+        "MlpPolicy", make_env(n_envs=2), cost_measure=measure, cost_limit=COST_LIMIT, seed=0,
+        cost_confidence_sigmas=sigmas, **TOY_KWARGS,
+    )  # fmt: skip
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(600)
+    log = pd.read_csv(tmp_path / "progress.csv").dropna(subset=["train/b"])
+    se = log["train/measured_cost_standard_error"]
+    assert (se > 0).all()
+    held = log["train/measured_cost"] + sigmas * se
+    assert np.allclose(log["train/held_cost"], held)
+    scale = 1.0 if measure == "rate" else log["train/episode_length"]
+    limit = COST_LIMIT / HORIZON if measure == "rate" else COST_LIMIT
+    assert np.allclose(log["train/b"], (held - limit) / scale)
+
+
+def test_the_confidence_margin_lowers_where_the_cost_settles():
+    """On the toy task PCPO settles at its limit; holding the measured cost plus one standard error to it settles
+    it lower (and the papers' form, k = 0, is the unchanged update)."""
+    costs = {}
+    for sigmas in (0.0, 1.0):
+        th.manual_seed(0)
+        model = PCPO(
+            "MlpPolicy", make_env(seed=0), seed=0, cost_limit=COST_LIMIT, cost_confidence_sigmas=sigmas, **TOY_KWARGS
+        ).learn(8000)
+        costs[sigmas], _ = stochastic_episode_costs(model, make_env(seed=100))
+    assert costs[0.0] <= COST_LIMIT + COST_TOLERANCE
+    assert costs[1.0] < costs[0.0] - 0.3

@@ -330,6 +330,9 @@ class CostMeasurement:
     :param cost_rate: the rollout's mean cost per step
     :param episode_length: the mean length of the episodes the value rests on (nan when none finished)
     :param n_episodes: how many finished episodes it rests on
+    :param standard_error: the standard error of ``value`` (nan where it cannot be estimated): for "rate", of the
+        pooled rate over the rollout's episode segments (:func:`pooled_rate_standard_error`); for "episode", of
+        the mean over the finished episodes
     """
 
     value: float
@@ -337,6 +340,17 @@ class CostMeasurement:
     cost_rate: float
     episode_length: float
     n_episodes: int
+    standard_error: float = math.nan
+
+
+def confident_cost(value: float, standard_error: float, sigmas: float) -> float:
+    """
+    The cost a constraint holds to its limit: the measured ``value`` plus ``sigmas`` of its standard errors (an
+    upper confidence bound), or ``value`` itself for ``sigmas = 0`` or an error that could not be estimated (nan).
+    """
+    if sigmas > 0.0 and math.isfinite(standard_error):
+        return float(value + sigmas * standard_error)
+    return float(value)
 
 
 def check_cost_measure(cost_measure: str) -> str:
@@ -368,6 +382,7 @@ def measure_cost(
     rollout_steps: int,
     episodes: Sequence[CostEpisode],
     horizon: float,
+    segments: Sequence[tuple[float, int]] = (),
 ) -> CostMeasurement:
     """
     The current policy's cost on its own rollout (the policy's own steps, finished and unfinished episodes alike).
@@ -383,6 +398,8 @@ def measure_cost(
     :param rollout_steps: its number of steps (over all envs, >= 1)
     :param episodes: the finished episodes J_c rests on
     :param horizon: the episode length to assume when no episode finished (the env's time limit if known)
+    :param segments: the rollout cut at episode ends, each sub-env's steps between two ends (or an end and the
+        rollout's start or end) as ``(cost, steps)``: the units of the rate's standard error (none: nan)
     :return: the measurement
     """
     check_cost_measure(measure)
@@ -391,8 +408,11 @@ def measure_cost(
     rate = float(rollout_cost) / rollout_steps
     length = float(np.mean([episode.length for episode in episodes])) if episodes else math.nan
     if measure == "rate":
-        return CostMeasurement(rate, 1.0, rate, length, len(episodes))
+        se = pooled_rate_standard_error(*zip(*segments)) if len(segments) >= 2 else math.nan
+        return CostMeasurement(rate, 1.0, rate, length, len(episodes), se)
     if episodes:
-        return CostMeasurement(float(np.mean([episode.cost for episode in episodes])), length, rate, length, len(episodes))
+        costs = np.array([episode.cost for episode in episodes], dtype=np.float64)
+        se = float(costs.std(ddof=1) / math.sqrt(len(costs))) if len(costs) >= 2 else math.nan
+        return CostMeasurement(float(costs.mean()), length, rate, length, len(episodes), se)
     horizon = max(float(horizon), 1.0)
     return CostMeasurement(rate * horizon, horizon, rate, math.nan, 0)

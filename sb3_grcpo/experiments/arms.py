@@ -103,6 +103,16 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 ),
             ),
             Arm(
+                "pcpo_rate_confident",
+                "pcpo",
+                "pcpo",
+                {**RATE, "cost_confidence_sigmas": 1.0},
+                description=(
+                    "PCPO from scratch, rate measure, the limit held by the measured rate plus one standard error "
+                    "(cost_confidence_sigmas=1: an upper confidence bound)"
+                ),
+            ),
+            Arm(
                 "grpcpo",
                 "grpcpo",
                 "grpcpo",
@@ -259,7 +269,7 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
             # settings.
             Study(
                 "robust",
-                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate"),
+                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate", "pcpo_rate_confident"),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),

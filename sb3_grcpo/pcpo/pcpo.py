@@ -31,6 +31,7 @@ from sb3_grcpo.common.costs import (
     CostMeasurement,
     EpisodeCostTracker,
     check_cost_measure,
+    confident_cost,
     env_horizon,
     measure_cost,
     read_costs,
@@ -219,6 +220,12 @@ class PCPO(OnPolicyAlgorithm):
     :param n_critic_updates: Epochs over the rollout for the critics per update
     :param cost_window: None (default): J_c and T rest on the episodes that finished in the current
         rollout; K: on the last K finished episodes (the earlier default was 10; they span past policies)
+    :param cost_confidence_sigmas: k, how many standard errors of its own measurement the measured cost must stay
+        below the limit: the constraint is linearised at ``measured cost + k * standard error`` (an upper
+        confidence bound; the error is the pooled rate's over the rollout's episode segments for "rate", the mean's
+        over the finished episodes for "episode"; without one, k is not applied). 0 (default, the papers' form)
+        holds the estimate itself to the limit, so a policy at the limit is above it on about half the rollouts;
+        k = 1 keeps it about one standard error of a rollout below
     :param normalize_advantage: Whether to normalise the reward advantages (cost advantages are
         centred, not scaled, so the constraint keeps its units)
     :param use_sde: Whether to use generalized State Dependent Exploration
@@ -264,6 +271,7 @@ class PCPO(OnPolicyAlgorithm):
         line_search_max_iter: int = 10,
         n_critic_updates: int = 10,
         cost_window: int | None = None,
+        cost_confidence_sigmas: float = 0.0,
         normalize_advantage: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -290,6 +298,11 @@ class PCPO(OnPolicyAlgorithm):
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
         if cost_window is not None and cost_window < 1:
             raise ValueError(f"cost_window must be None (the current rollout) or >= 1 episode, got {cost_window!r}.")
+        if not math.isfinite(cost_confidence_sigmas) or cost_confidence_sigmas < 0:
+            raise ValueError(
+                f"cost_confidence_sigmas must be a finite number of standard errors >= 0 (0: the papers' form), got "
+                f"{cost_confidence_sigmas!r}."
+            )
         check_cost_measure(cost_measure)
         if cost_rate_limit is not None and (not math.isfinite(cost_rate_limit) or cost_rate_limit < 0):
             raise ValueError(f"cost_rate_limit must be a finite cost per step >= 0, or None; got {cost_rate_limit!r}.")
@@ -365,14 +378,17 @@ class PCPO(OnPolicyAlgorithm):
         self.line_search_max_iter = line_search_max_iter
         self.n_critic_updates = n_critic_updates
         self.cost_window = cost_window
+        self.cost_confidence_sigmas = cost_confidence_sigmas
         self.normalize_advantage = normalize_advantage
         # The finished episodes, and the episodes in progress (running cost and length per env).
         self.ep_cost_buffer: deque[CostEpisode] | None = None
         self._cost_tracker: EpisodeCostTracker | None = None
-        # The current rollout: its summed raw cost, its steps and the episodes that finished in it.
+        # The current rollout: its summed raw cost, its steps, the episodes that finished in it, and its steps cut
+        # at episode ends into (cost, steps) segments (the units of the rate's standard error).
         self._rollout_cost = 0.0
         self._rollout_steps = 0
         self._rollout_episodes: list[CostEpisode] = []
+        self._rollout_segments: list[tuple[float, int]] = []
         self._n_rejected_updates = 0
         self._constraint_state: dict[str, Any] = {}
         if _init_setup_model:
@@ -557,6 +573,8 @@ class PCPO(OnPolicyAlgorithm):
         n_steps = 0
         rollout_buffer.reset()
         self._rollout_cost, self._rollout_steps, self._rollout_episodes = 0.0, 0, []
+        segment_cost, segment_steps = np.zeros(env.num_envs), np.zeros(env.num_envs, dtype=np.int64)
+        self._rollout_segments = []
         if self.use_sde:
             self.policy.reset_noise(env.num_envs)
 
@@ -594,6 +612,11 @@ class PCPO(OnPolicyAlgorithm):
             self._rollout_episodes.extend(finished)
             self._rollout_cost += float(costs.sum())
             self._rollout_steps += env.num_envs
+            segment_cost += costs
+            segment_steps += 1
+            for index in np.flatnonzero(dones):
+                self._rollout_segments.append((float(segment_cost[index]), int(segment_steps[index])))
+                segment_cost[index], segment_steps[index] = 0.0, 0
             n_steps += 1
 
             if isinstance(self.action_space, spaces.Discrete):
@@ -630,6 +653,9 @@ class PCPO(OnPolicyAlgorithm):
             self._last_obs = new_obs  # type: ignore[assignment]
             self._last_episode_starts = dones
 
+        self._rollout_segments.extend(
+            (float(cost), int(steps)) for cost, steps in zip(segment_cost, segment_steps, strict=True) if steps > 0
+        )
         self._evaluate_critics(rollout_buffer, new_obs, dones)
 
         callback.update_locals(locals())
@@ -661,7 +687,9 @@ class PCPO(OnPolicyAlgorithm):
         else:
             episodes = list(self.ep_cost_buffer)[-self.cost_window :]
         horizon = self.cost_horizon if self.cost_horizon is not None else float(np.mean(self._cost_tracker.running_length))
-        return measure_cost(self.cost_measure, self._rollout_cost, max(self._rollout_steps, 1), episodes, horizon)
+        return measure_cost(
+            self.cost_measure, self._rollout_cost, max(self._rollout_steps, 1), episodes, horizon, self._rollout_segments
+        )
 
     # ------------------------------------------------------------------ update
     def _actor_parameters(self, kl_div: th.Tensor) -> tuple[list[nn.Parameter], th.Tensor]:
@@ -770,7 +798,8 @@ class PCPO(OnPolicyAlgorithm):
         g, a, hvp = terms.g, terms.a, terms.hvp
 
         measurement = self.cost_measurement()
-        linearization = self.constraint.linearize(measurement.value, measurement.per_step_scale)
+        held_cost = confident_cost(measurement.value, measurement.standard_error, self.cost_confidence_sigmas)
+        linearization = self.constraint.linearize(held_cost, measurement.per_step_scale)
         a_eff = linearization.gradient_scale * a
         b = linearization.b
 
@@ -820,6 +849,8 @@ class PCPO(OnPolicyAlgorithm):
                 "policy_objective": terms.reward_surrogate,
                 "cost_measure": self.cost_measure,
                 "measured_cost": measurement.value,
+                "measured_cost_standard_error": measurement.standard_error,
+                **({"held_cost": held_cost} if self.cost_confidence_sigmas > 0 else {}),
                 "cost_rate": measurement.cost_rate,
                 **({"episode_cost": measurement.value} if self.cost_measure == "episode" else {}),
                 "episode_length": measurement.episode_length,
