@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Issue 11's measurement: both cost measures at the committed evaluation's budget, from the committed sources.
+# The cost-measure study: both cost measures at the committed evaluation's budget, from the committed sources.
 #
-#   bash benchmarks/results/cost_measure/run.sh            # all three seeds, seed by seed
-#   SEEDS="0" bash benchmarks/results/cost_measure/run.sh  # one seed
+#   bash benchmarks/results/cost_measure/run.sh              # all three seeds, seed by seed
+#   SEEDS="0" bash benchmarks/results/cost_measure/run.sh    # one seed
+#   PART=report bash benchmarks/results/cost_measure/run.sh  # only the report, from the committed cells
 #
 # Bodies HopperLongLeg, HopperShortLeg, Walker2dLongLeg; arms grpcpo, grpcpo_rate, pcpo_source_quantile,
 # pcpo_source_quantile_rate, pcpo_rate (`sb3-grcpo measure`); 150k steps per cell, an evaluation every 10k steps
@@ -15,22 +16,25 @@ cd "$HERE/../../.."
 RESULTS="${RESULTS:-runs/cost_measure}"
 WORKERS="${WORKERS:-1}"
 SEEDS="${SEEDS:-0 1 2}"
+PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
 R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000)
 
-mkdir -p "$RESULTS"
-[ -f "$RESULTS/manifest.json" ] || cp benchmarks/results/evaluation/cells/manifest.json "$RESULTS/"
-[ -d "$RESULTS/source" ] || cp -r benchmarks/results/evaluation/cells/source "$RESULTS/"
-for seed in $SEEDS; do
-  "${S[@]}" measure --robots Hopper --variants LongLeg ShortLeg --seeds "$seed" "${R[@]}"
-  "${S[@]}" measure --robots Walker2d --variants LongLeg --seeds "$seed" "${R[@]}"
-done
+if [[ "$PART" != report ]]; then
+  mkdir -p "$RESULTS"
+  [ -f "$RESULTS/manifest.json" ] || cp benchmarks/results/evaluation/cells/manifest.json "$RESULTS/"
+  [ -d "$RESULTS/source" ] || cp -r benchmarks/results/evaluation/cells/source "$RESULTS/"
+  for seed in $SEEDS; do
+    "${S[@]}" measure --robots Hopper --variants LongLeg ShortLeg --seeds "$seed" "${R[@]}"
+    "${S[@]}" measure --robots Walker2d --variants LongLeg --seeds "$seed" "${R[@]}"
+  done
 
-# The snapshot (small files of every finished cell, with the training logs) and the report from it.
-mkdir -p "$HERE/cells"
-cp "$RESULTS/manifest.json" "$HERE/cells/"
-(
-  cd "$RESULTS"
-  find train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv -o -name progress.csv \) -print0
-) | (cd "$RESULTS" && xargs -0 cp --parents -t "$HERE/cells")
+  # The snapshot (small files of every finished cell, with the training logs) and the report from it.
+  mkdir -p "$HERE/cells"
+  cp "$RESULTS/manifest.json" "$HERE/cells/"
+  (
+    cd "$RESULTS"
+    find train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv -o -name progress.csv \) -print0
+  ) | (cd "$RESULTS" && xargs -0 cp --parents -t "$HERE/cells")
+fi
 "${S[@]}" report --results-dir "$HERE/cells" --out "$HERE"
