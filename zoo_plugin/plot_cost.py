@@ -3,7 +3,7 @@
 ``python -m rl_zoo3.plots.plot_train`` plots one of reward/length/success (its ``-y`` choices are
 fixed), so this is its counterpart with the same arguments, drawing the rolling mean of
 ``r`` (episode reward) and ``episode_cost`` (the tilt cost, a monitor column for this package's env
-ids via ``monitor_kwargs`` in hyperparams/*.yml) side by side, one line per run folder::
+ids via ``monitor_kwargs`` in ``hyperparams/*.yml``) side by side, one line per run folder::
 
     python -m zoo_plugin.plot_cost -a grpcpo -e HopperShortLeg-v4 -f logs -o hopper_short.png
 

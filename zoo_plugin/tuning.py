@@ -74,6 +74,7 @@ class CostTrialEvalCallback(TrialEvalCallback, CostEvalCallback):
 
     :param objective: the study's objective (default: ``CostObjective()``); the zoo builds this callback with
         TrialEvalCallback's arguments only, so :func:`zoo_plugin.registration.install_callbacks` binds it
+
     Other arguments: those of TrialEvalCallback.
     """
 

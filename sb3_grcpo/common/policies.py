@@ -61,7 +61,7 @@ class CostActorCriticPolicy(ActorCriticPolicy):
         ``DiagGaussianDistribution``. Other distributions go through ``get_distribution``.
 
         :param obs: a batch of observations (already a tensor)
-        :return: actions (batch, *action_shape) and log-probabilities (batch,)
+        :return: actions ``(batch, *action_shape)`` and log-probabilities (batch,)
         """
         if not isinstance(self.action_dist, DiagGaussianDistribution) or self.squash_output:
             distribution = self.get_distribution(obs)

@@ -138,7 +138,7 @@ class ReferenceRollouts:
     :param episode_lengths: steps of each episode, shape (N,)
     :param episode_rewards: undiscounted (un-normalised) reward of each episode, shape (N,)
     :param observations: the observation of every step as the policy saw it (normalised when the
-        env is a VecNormalize), shape (T, *obs_shape) with T = sum of the lengths (a dict of such
+        env is a VecNormalize), shape ``(T, *obs_shape)`` with T = sum of the lengths (a dict of such
         arrays for Dict observation spaces)
     :param costs: the cost of every step, ``info["cost"]``, shape (T,)
     :param episode_starts: True on the first step of each episode, shape (T,)

@@ -227,8 +227,8 @@ class GeneralizedRiskNetwork(nn.Module):
         percentile (eq. 14 cannot be met), ``+bracket_limit`` when every cost meets it.
 
         :param percentile: delta in [0, 1]
-        :param bracket_limit: largest |C~| searched
-        :param xtol: bracket width (relative to max(1, |C~|)) at which bisection stops
+        :param bracket_limit: largest ``|C~|`` searched
+        :param xtol: bracket width (relative to ``max(1, |C~|)``) at which bisection stops
         :param max_iterations: bisection steps at most
         :return: (C~, in_range)
         """
@@ -268,7 +268,7 @@ class GeneralizedRiskNetwork(nn.Module):
         percentile lies outside the map's range and the bracket end is returned.
 
         :param percentile: delta in [0, 1]
-        :param bracket_limit: largest |C~| searched
+        :param bracket_limit: largest ``|C~|`` searched
         :return: the normalised cost C~
         """
         normalized_cost, in_range = self.inverse_checked(percentile, bracket_limit=bracket_limit)
@@ -305,7 +305,7 @@ class RiskFitResult:
     :param labels: the rank labels y_i (eq. 12)
     :param iterations: Adam steps taken
     :param final_loss: MSE of eq. 13 at the returned weights
-    :param max_error: max_i |h_psi(C~_i) - y_i| at the returned weights
+    :param max_error: ``max_i |h_psi(C~_i) - y_i|`` at the returned weights
     :param converged: whether ``max_error`` reached the requested bound
     :param sigma_floored: whether sigma_ref was floored (near-identical reference costs)
     :param episode_costs: the raw reference costs J_i

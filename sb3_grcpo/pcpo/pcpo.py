@@ -102,7 +102,7 @@ class ConstraintEstimates(NamedTuple):
     :param r: the estimate of a_eff' H^-1 g that decides the projection (cross-fitted or in-sample)
     :param s: the estimate of a_eff' H^-1 a_eff that sizes the correction (None: in-sample)
     :param r_in_sample: a_eff . x on the whole rollout
-    :param signal_share: the cross-fitted s over the in-sample one (nan in sample): how much of |a|^2 in the
+    :param signal_share: the cross-fitted s over the in-sample one (nan in sample): how much of ``|a|^2`` in the
         Fisher metric is the cost gradient rather than noise
     """
 
@@ -954,7 +954,7 @@ class PCPO(OnPolicyAlgorithm):
         Regress the cost critic V_C alone on given (observation, cost-return) pairs, e.g. to warm-start
         it on reference rollouts.
 
-        :param observations: observations as the policy sees them, shape (N, *obs_shape)
+        :param observations: observations as the policy sees them, shape ``(N, *obs_shape)``
         :param cost_returns: targets, shape (N,)
         :param n_epochs: passes over the data in minibatches of ``batch_size``
         :return: the last epoch's mean loss
