@@ -1,0 +1,11 @@
+from sb3_grcpo import GRPCPO
+from sb3_grcpo.evaluation import evaluate_with_cost
+
+# a PPO policy of the stock Hopper (a run folder: model.zip and vecnormalize.pkl), moved to longer legs
+source = "benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0"
+model = GRPCPO.load_source(source, env="HopperLongLeg-v4", delta_target=0.5, verbose=1)
+model.learn(total_timesteps=300_000)  # Phase 1 (the source's reference episodes) runs first
+model.save("grpcpo_hopper_long")
+model = GRPCPO.load("grpcpo_hopper_long", env=model.get_env())
+stats = evaluate_with_cost(model, model.get_env(), n_eval_episodes=20)
+print(stats["mean_reward"], stats["mean_cost_rate"], model.constraint.delta_t)
