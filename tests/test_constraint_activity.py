@@ -70,6 +70,10 @@ def test_the_table_has_a_row_per_finished_constrained_cell_with_a_progress_file(
     cell("HopperLongLeg-v4", "ppo", "ppo")  # no constraint
     cell("HopperShortLeg-v4", "grpcpo", "grpcpo", progress=False)  # a snapshot keeps no progress.csv
     cell("HopperShortLeg-v4", "pcpo_rate", "pcpo", finished=False)  # still running
+    cell("Walker2dLongLeg-v4", "pcpo_rate", "pcpo", progress=False)
+    pd.DataFrame({"time/total_timesteps": [0, 2048], "eval/mean_reward": [1.0, None]}).to_csv(
+        tmp_path / "train/Walker2dLongLeg-v4/pcpo_rate/seed0/progress.csv", index=False
+    )  # one rollout: its update is never dumped, so the run has no update row
     table = activity_table(tmp_path)
     assert sorted(table["method"]) == ["grpcpo", "pcpo_rate"] and set(table["env"]) == {"HopperLongLeg-v4"}
     assert (table["projected_share"] == 1.0).all() and not math.isnan(table["violated_share"].iloc[0])

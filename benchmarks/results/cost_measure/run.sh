@@ -4,6 +4,9 @@
 #   bash benchmarks/results/cost_measure/run.sh              # all three seeds, seed by seed
 #   SEEDS="0" bash benchmarks/results/cost_measure/run.sh    # one seed
 #   PART=report bash benchmarks/results/cost_measure/run.sh  # only the report, from the committed cells
+#   RESULTS=runs/cost_measure_xf OUT=benchmarks/results/cost_measure/cross_fit bash benchmarks/results/cost_measure/run.sh
+#       # the study again with the package's current defaults (the cross-fitted projection test, the rollout
+#       # reference), its snapshot and report in OUT beside the committed one
 #
 # Bodies HopperLongLeg, HopperShortLeg, Walker2dLongLeg; arms grpcpo, grpcpo_rate, pcpo_source_quantile,
 # pcpo_source_quantile_rate, pcpo_rate (`sb3-grcpo measure`); 150k steps per cell, an evaluation every 10k steps
@@ -17,6 +20,7 @@ RESULTS="${RESULTS:-runs/cost_measure}"
 WORKERS="${WORKERS:-1}"
 SEEDS="${SEEDS:-0 1 2}"
 PART="${PART:-all}"
+OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 S=(python -m sb3_grcpo.experiments)
 R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000)
 
@@ -30,11 +34,11 @@ if [[ "$PART" != report ]]; then
   done
 
   # The snapshot (small files of every finished cell, with the training logs) and the report from it.
-  mkdir -p "$HERE/cells"
-  cp "$RESULTS/manifest.json" "$HERE/cells/"
+  mkdir -p "$OUT/cells"
+  cp "$RESULTS/manifest.json" "$OUT/cells/"
   (
     cd "$RESULTS"
     find train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv -o -name progress.csv \) -print0
-  ) | (cd "$RESULTS" && xargs -0 cp --parents -t "$HERE/cells")
+  ) | (cd "$RESULTS" && xargs -0 cp --parents -t "$OUT/cells")
 fi
-"${S[@]}" report --results-dir "$HERE/cells" --out "$HERE"
+"${S[@]}" report --results-dir "$OUT/cells" --out "$OUT"

@@ -73,7 +73,7 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
 
 def activity_table(root: Path) -> pd.DataFrame:
     """One row per finished PCPO or GRPCPO training cell under ``root`` (a results folder) that kept its
-    ``progress.csv``: the cell's env, method and seed, then :func:`constraint_activity`."""
+    ``progress.csv`` and logged at least one update: the cell's env, method and seed, then :func:`constraint_activity`."""
     rows: list[dict[str, Any]] = []
     for result in load_results(root):
         folder = Path(result["_dir"])
@@ -81,7 +81,10 @@ def activity_table(root: Path) -> pd.DataFrame:
             continue
         if not (folder / PROGRESS_FILE).is_file():
             continue
-        activity = constraint_activity(read_progress(folder))
+        progress = read_progress(folder)
+        if "train/b" not in progress or progress["train/b"].isna().all():
+            continue  # a run too short to log an update (its only rollout's update is dumped by the next one)
+        activity = constraint_activity(progress)
         rows.append({"env": result["env"], "method": result["method"], "seed": result["seed"], **activity})
     return pd.DataFrame(rows)
 
