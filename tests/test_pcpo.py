@@ -451,3 +451,20 @@ def test_the_confidence_margin_lowers_where_the_cost_settles():
         costs[sigmas], _ = stochastic_episode_costs(model, make_env(seed=100))
     assert costs[0.0] <= COST_LIMIT + COST_TOLERANCE
     assert costs[1.0] < costs[0.0] - 0.3
+
+
+def test_the_cross_fitted_test_can_size_its_correction_in_sample():
+    """projection_estimate="cross_fit_test" decides as "cross_fit" does (the same cross-fitted r) and leaves the
+    correction's size to the in-sample s (s None: pcpo_projection's own a . p)."""
+    estimates = {}
+    for form in ("cross_fit", "cross_fit_test"):
+        model = PCPO("MlpPolicy", make_env(n_envs=2), cost_measure="rate", cost_limit=0.0, seed=0,
+                     projection_estimate=form, **TOY_KWARGS)  # fmt: skip
+        model.learn(200)  # one rollout, then its update
+        data = next(model.rollout_buffer.get(batch_size=None))
+        terms = model.policy_gradients(data)
+        x = model.policy_gradients(data).g  # any vector: the estimates are products with it
+        estimates[form], p = model.constraint_estimates(terms, x, terms.a, 1.0)
+        assert p is not None
+    assert estimates["cross_fit_test"].r == pytest.approx(estimates["cross_fit"].r)
+    assert estimates["cross_fit"].s is not None and estimates["cross_fit_test"].s is None

@@ -8,9 +8,10 @@ from sb3_contrib.common.utils import conjugate_gradient_solver
 
 PROJECTIONS = ("kl", "l2")
 #: How the projection's inner products are estimated: "cross_fit" (default: from two halves of the rollout, each
-#: gradient paired with the other half's, so their shared noise cancels) or "in_sample" (the papers' and every
-#: published PCPO's: the whole rollout's g and a together).
-PROJECTION_ESTIMATES = ("cross_fit", "in_sample")
+#: gradient paired with the other half's, so their shared noise cancels), "in_sample" (the papers' and every
+#: published PCPO's: the whole rollout's g and a together), or "cross_fit_test" (the test cross-fitted, the
+#: correction sized in sample: smaller, as the in-sample s counts the noise of a too).
+PROJECTION_ESTIMATES = ("cross_fit", "in_sample", "cross_fit_test")
 
 
 def solve_fisher_system(

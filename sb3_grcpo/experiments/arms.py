@@ -103,6 +103,16 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 ),
             ),
             Arm(
+                "pcpo_rate_cross_fit_test",
+                "pcpo",
+                "pcpo",
+                {**RATE, "projection_estimate": "cross_fit_test"},
+                description=(
+                    "PCPO from scratch, rate measure, the projection decided cross-fitted and its correction sized in "
+                    "sample (projection_estimate='cross_fit_test')"
+                ),
+            ),
+            Arm(
                 "pcpo_rate_confident",
                 "pcpo",
                 "pcpo",
@@ -269,7 +279,7 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
             # settings.
             Study(
                 "robust",
-                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate", "pcpo_rate_confident"),
+                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate", "pcpo_rate_cross_fit_test", "pcpo_rate_confident"),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),

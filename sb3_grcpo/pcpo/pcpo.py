@@ -212,7 +212,9 @@ class PCPO(OnPolicyAlgorithm):
         (half of the envs each, or the first and second half of the steps) and pairs each half's gradient with
         the other half's, so the noise that g and a share (a tilted step is a low-reward step) does not decide
         the projection; "in_sample" uses the whole rollout's g and a together, as the PCPO paper, its code and
-        every published PCPO do (this package's update before the cross-fitted one, bit for bit)
+        every published PCPO do (this package's update before the cross-fitted one, bit for bit); "cross_fit_test"
+        decides with the cross-fitted products but sizes the correction with the in-sample s (which counts the noise
+        of a, so the correction is smaller and its KL stays near the trust region where a is mostly noise)
     :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
     :param cg_damping: Damping added to the Fisher-vector products
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
@@ -903,7 +905,10 @@ class PCPO(OnPolicyAlgorithm):
         # is not linear in its right-hand side, so the halves' mean is not it)
         p = solve_fisher_system(terms.hvp, a_eff, max_iter=self.cg_max_steps)
         s_in_sample = float(th.dot(a_eff, p))
-        s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
+        if self.projection_estimate == "cross_fit_test":
+            s = None  # the correction sized in sample (pcpo_projection's own s)
+        else:
+            s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
         signal_share = s_kl / s_in_sample if s_in_sample > 0.0 else math.nan
         return ConstraintEstimates(r, s, r_in_sample, signal_share), p
 
