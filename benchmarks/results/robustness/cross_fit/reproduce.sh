@@ -7,7 +7,9 @@
 #   PART=snapshot bash ...reproduce.sh   # snapshot the cells finished so far (while workers run), then report
 #   PART=report bash ...reproduce.sh     # only the snapshot's report
 #
-# RESULTS: the results folder (default runs/robustness_xf); SEEDS (default "0 1 2 3"); WORKERS (default 1).
+# RESULTS: the results folder (default runs/robustness_xf); SEEDS (default "0 1 2 3"); WORKERS (default 1); ARMS (default
+# the stage's: trpo pcpo_rate_in_sample pcpo_rate). The two candidate arms measured beside them (seed 0 so far):
+#   ARMS="pcpo_rate_cross_fit_test pcpo_rate_confident" SEEDS=0 bash ...reproduce.sh
 set -euo pipefail
 HERE="$(cd "$(dirname "$0")" && pwd)"
 cd "$HERE/../../../.."
@@ -17,7 +19,7 @@ S=(python -m sb3_grcpo.experiments)
 if [[ "$PART" == all ]]; then
   # shellcheck disable=SC2086
   "${S[@]}" robust --robots Hopper --variants LongLeg --seeds ${SEEDS:-0 1 2 3} --budget 250000 \
-    --workers "${WORKERS:-1}" --results-dir "$RESULTS"
+    --workers "${WORKERS:-1}" --results-dir "$RESULTS" ${ARMS:+--arms $ARMS}
 fi
 if [[ "$PART" != report ]]; then
   # the snapshot: every finished cell's small files, progress.csv included (the constraint's activity)
