@@ -27,13 +27,8 @@ if [[ "$PART" == all ]]; then
       --budget "${BUDGET:-300000}" --results-dir "$RESULTS" --eval-freq 25000 --eval-episodes 5 --workers "${WORKERS:-1}"
   done
 fi
-if [[ "$PART" != report ]]; then
-  mkdir -p "$OUT/cells"
-  cp "$RESULTS/manifest.json" "$OUT/cells/"
-  (cd "$RESULTS" && find train -name result.json -printf '%h\n' | while read -r cell; do
-    mkdir -p "$OUT/cells/$cell"
-    cp "$cell"/{result.json,eval.csv,train_episodes.csv,progress.csv} "$OUT/cells/$cell/"
-  done)
+if [[ "$PART" != report ]]; then  # the cells finished so far, progress.csv included (the constraint's activity)
+  bash benchmarks/snapshot_cells.sh "$RESULTS" "$OUT/cells"
 fi
 "${S[@]}" report --results-dir "$OUT/cells" --out "$OUT/report"
 python benchmarks/constraint_activity.py --results-dir in_sample="$OLD" --results-dir cross_fit="$OUT/cells" \
