@@ -29,14 +29,8 @@ if [[ "$PART" == all ]]; then
   "${S[@]}" measure --robots Ant --variants LongLeg --seeds ${SEEDS:-0 1 2} --budget 300000 \
     --arms grpcpo_rate grpcpo pcpo_source_quantile_rate pcpo_source_quantile "${Z[@]}"
 fi
-if [[ "$PART" != report ]]; then
-  # the snapshot: every finished training cell's small files, progress.csv included (the constraint's activity)
-  mkdir -p "$HERE/cells"
-  cp "$RESULTS/manifest.json" "$HERE/cells/"
-  (cd "$RESULTS" && find train -name result.json -printf '%h\n' | while read -r cell; do
-    mkdir -p "$HERE/cells/$cell"
-    cp "$cell"/{result.json,eval.csv,train_episodes.csv,progress.csv} "$HERE/cells/$cell/"
-  done)
+if [[ "$PART" != report ]]; then  # the cells finished so far, progress.csv included (the constraint's activity)
+  bash benchmarks/snapshot_cells.sh "$RESULTS" "$HERE/cells"
 fi
 "${S[@]}" report --results-dir "$HERE/cells" --out "$HERE/report"
 python benchmarks/constraint_activity.py --results-dir in_sample="$OLD" --results-dir cross_fit="$HERE/cells" \
