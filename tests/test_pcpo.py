@@ -463,8 +463,8 @@ def test_the_cross_fitted_test_can_size_its_correction_in_sample():
         model.learn(200)  # one rollout, then its update
         data = next(model.rollout_buffer.get(batch_size=None))
         terms = model.policy_gradients(data)
-        x = model.policy_gradients(data).g  # any vector: the estimates are products with it
-        estimates[form], p = model.constraint_estimates(terms, x, terms.a, 1.0)
+        # x = g stands in for H^-1 g: the estimates are products with whatever x is given
+        estimates[form], p = model.constraint_estimates(terms, terms.g, terms.a, 1.0)
         assert p is not None
     assert estimates["cross_fit_test"].r == pytest.approx(estimates["cross_fit"].r)
     assert estimates["cross_fit"].s is not None and estimates["cross_fit_test"].s is None
