@@ -9,7 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sb3_grcpo.experiments.report.activity import activity_table, constraint_activity
+from sb3_grcpo.experiments.report.activity import activity_table, constraint_activity, miss_reason
+from sb3_grcpo.experiments.report.writer import with_miss_reasons
 
 
 def _progress(b: list[float], active: list[float], **extra: list[float]) -> pd.DataFrame:
@@ -77,3 +78,51 @@ def test_the_table_has_a_row_per_finished_constrained_cell_with_a_progress_file(
     table = activity_table(tmp_path)
     assert sorted(table["method"]) == ["grpcpo", "pcpo_rate"] and set(table["env"]) == {"HopperLongLeg-v4"}
     assert (table["projected_share"] == 1.0).all() and not math.isnan(table["violated_share"].iloc[0])
+
+
+def test_a_missed_limit_names_every_cause_its_training_log_shows():
+    n = 40
+    violated = [0.1] * n
+    # every violated update projected, the cost gradient's signal share logged at ~0: projections along noise
+    noise_only = constraint_activity(
+        _progress(violated, [1.0] * n, **{"train/capped_recovery": [0.0] * n, "train/a_signal_share": [0.01] * n})
+    )
+    assert miss_reason(noise_only).startswith("cost gradient unresolved (median signal share 0.010)")
+    # a third of the violated updates not projected, and half of them capped recoveries, with a resolved gradient
+    leaky = constraint_activity(
+        _progress(
+            violated,
+            [0.0] * 14 + [1.0] * 26,
+            **{"train/capped_recovery": [1.0] * 20 + [0.0] * 20, "train/a_signal_share": [0.3] * n},
+        )
+    )
+    assert miss_reason(leaky) == (
+        "violated in 40 of 40 updates, not projected in 14; corrections beyond the step cap (capped recovery in 50% "
+        "of the updates)"
+    )
+    # projected, resolved, not capped: the first-order model failed; the in-sample form logs no signal share
+    resolved = constraint_activity(_progress(violated, [1.0] * n))
+    assert miss_reason(resolved).startswith("projected in 40 of 40 violated updates with a resolved gradient")
+    never = constraint_activity(_progress([-0.1] * n, [0.0] * n))
+    assert miss_reason(never).startswith("never violated in training")
+    assert miss_reason(None).startswith("no training log kept")
+
+
+def test_the_limit_table_explains_only_the_cells_that_miss():
+    limits = pd.DataFrame(
+        {
+            "env": ["HopperLongLeg-v4"] * 3,
+            "method": ["pcpo_rate"] * 3,
+            "seed": [0, 1, 2],
+            "within_limit": [True, False, False],
+        }
+    )
+    activity = pd.DataFrame(
+        [{"env": "HopperLongLeg-v4", "method": "pcpo_rate", "seed": 1, **constraint_activity(_progress([0.1] * 8, [0.0] * 8))}]
+    )
+    table = with_miss_reasons(limits, activity)
+    assert table["why_missed"].tolist() == [
+        "",
+        "violated in 8 of 8 updates, not projected in 8",
+        "no training log kept (progress.csv), so no cause can be read off",
+    ]

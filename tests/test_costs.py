@@ -288,6 +288,6 @@ def test_the_pooled_rates_standard_error_matches_the_delta_method_and_the_spread
     rng = np.random.default_rng(0)
     lengths = rng.integers(20, 1000, size=(4000, 50))
     costs = rng.binomial(lengths, 0.03 + 0.05 * (lengths < 200))
-    se = np.mean([pooled_rate_standard_error(c, n) for c, n in zip(costs[:200], lengths[:200])])
+    se = np.mean([pooled_rate_standard_error(c, n) for c, n in zip(costs[:200], lengths[:200], strict=True)])
     spread = np.std(costs.sum(1) / lengths.sum(1))
     assert se == pytest.approx(spread, rel=0.1)

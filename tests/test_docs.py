@@ -186,7 +186,7 @@ def test_the_report_aggregates_are_ignored():
 def test_the_site_builds_without_a_warning(tmp_path):
     missing = [name for name in ("sphinx", "sphinx_rtd_theme", "myst_parser") if importlib.util.find_spec(name) is None]
     if missing:
-        reason = f"the docs extra is not installed ({', '.join(missing)} missing): pip install \".[docs]\""
+        reason = f'the docs extra is not installed ({", ".join(missing)} missing): pip install ".[docs]"'
         if IN_CI:
             pytest.fail(f"CI must build the docs: {reason}")
         pytest.skip(reason)

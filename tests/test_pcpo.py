@@ -413,7 +413,7 @@ def test_the_rollout_cut_at_episode_ends_gives_the_rate_its_standard_error(tmp_p
     assert sum(steps for _, steps in segments) == model._rollout_steps == 300
     assert len(segments) == 3 * (100 // 7) + 3  # 14 whole episodes per env, then each env's unfinished one
     measurement = model.cost_measurement()
-    assert measurement.standard_error == pytest.approx(pooled_rate_standard_error(*zip(*segments)))
+    assert measurement.standard_error == pytest.approx(pooled_rate_standard_error(*zip(*segments, strict=True)))
     assert measurement.standard_error > 0
     episode = measure_cost("episode", model._rollout_cost, 300, model._rollout_episodes, 7.0)
     costs = np.array([e.cost for e in model._rollout_episodes])

@@ -5,6 +5,7 @@ import torch as th
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, per_step_violation
 from sb3_grcpo.common.projection import (
     cross_fitted_product,
+    gradient_signal_and_noise,
     pcpo_projection,
     predicted_violation,
     projection_is_active,
@@ -212,3 +213,33 @@ def test_the_halves_keep_trajectories_together():
     in_time = cross_fit_halves(th.arange(n_steps)[th.randperm(n_steps)], n_steps, n_envs=1)
     assert sorted(in_time.tolist()) == [False] * 3 + [True] * 3
     assert cross_fit_halves(th.arange(n_steps), n_steps, n_envs=1).tolist() == [True] * 3 + [False] * 3
+
+
+def test_gradient_signal_and_noise_splits_s_into_the_true_gradient_and_the_batch_noise():
+    """Batches a_j = a_bar + e_j (e_j ~ N(0, sigma^2 I)) with H = I: the signal is |a_bar|^2 = 1 and one batch's
+    noise dim sigma^2 = 20; the in-sample s (the diagonal) counts both."""
+    gen = np.random.default_rng(0)
+    dim, n_batches, variance = 400, 40, 0.05
+    a_bar = np.full(dim, 1.0 / np.sqrt(dim))
+    gradients = a_bar + gen.normal(0.0, np.sqrt(variance), size=(n_batches, dim))
+    products = gradients @ gradients.T  # p_j = a_j
+    signal, noise, standard_error = gradient_signal_and_noise(products)
+    assert abs(signal - 1.0) < 3 * standard_error
+    assert standard_error < 0.5  # the signal is resolved: 1 against a noise of 20 per batch
+    assert noise == pytest.approx(dim * variance, rel=0.1)
+
+
+def test_gradient_signal_and_noise_ignores_neighbouring_batches_that_share_noise():
+    """Consecutive batches share half their noise (an episode across the boundary) and there is no signal: pairs
+    of neighbours would report the shared noise as signal; pairs two apart do not, within their standard error."""
+    gen = np.random.default_rng(1)
+    dim, n_batches = 300, 40
+    halves = gen.normal(0.0, 0.2, size=(n_batches + 1, dim))
+    gradients = halves[:-1] + halves[1:]  # a_bar = 0
+    products = gradients @ gradients.T
+    signal, _, standard_error = gradient_signal_and_noise(products)
+    assert abs(signal) < 3 * standard_error
+    neighbours, _, neighbours_se = gradient_signal_and_noise(products, min_gap=1)
+    assert neighbours > 3 * neighbours_se  # a neighbour's shared noise (dim * 0.04 = 12 per pair) shows as signal
+    with pytest.raises(ValueError, match="too few"):
+        gradient_signal_and_noise(products[:4, :4])

@@ -472,9 +472,7 @@ def test_cost_eval_callback_sums_info_cost_per_episode_like_the_monitor(tmp_path
     eval_env = _eval_env(tmp_path)
     model = PPO("MlpPolicy", gym.make("HopperShortLeg-v4"), n_steps=64, batch_size=32, seed=0, policy_kwargs={"net_arch": [8]})
     model.set_logger(configure(None, []))
-    callback = tuning.CostEvalCallback(
-        eval_env, n_eval_episodes=4, eval_freq=1, log_path=str(tmp_path), deterministic=False
-    )
+    callback = tuning.CostEvalCallback(eval_env, n_eval_episodes=4, eval_freq=1, log_path=str(tmp_path), deterministic=False)
     callback.init_callback(model)
     callback.on_step()
     eval_env.close()

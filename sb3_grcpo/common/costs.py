@@ -408,7 +408,7 @@ def measure_cost(
     rate = float(rollout_cost) / rollout_steps
     length = float(np.mean([episode.length for episode in episodes])) if episodes else math.nan
     if measure == "rate":
-        se = pooled_rate_standard_error(*zip(*segments)) if len(segments) >= 2 else math.nan
+        se = pooled_rate_standard_error(*zip(*segments, strict=True)) if len(segments) >= 2 else math.nan
         return CostMeasurement(rate, 1.0, rate, length, len(episodes), se)
     if episodes:
         costs = np.array([episode.cost for episode in episodes], dtype=np.float64)

@@ -3,6 +3,7 @@
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
 
@@ -72,6 +73,37 @@ def cross_fitted_product(u_a: th.Tensor, u_b: th.Tensor, v_a: th.Tensor, v_b: th
     return 0.5 * (float(th.dot(u_a, v_b)) + float(th.dot(u_b, v_a)))
 
 
+def gradient_signal_and_noise(products: np.ndarray, min_gap: int = 2) -> tuple[float, float, float]:
+    """
+    How much of a gradient estimate is signal: ``a_bar' H^-1 a_bar`` beside the noise of one batch, from K batches'
+    gradients ``a_j`` and directions ``p_j = H_j^-1 a_j`` (each batch's own Fisher).
+
+    ``M_ij = a_i . p_j``: the diagonal is the in-sample ``s = a' H^-1 a`` of each batch, whose expectation is the
+    signal plus the batch's noise ``tr(H^-1 Cov(a))`` (it falls as one over the batch's samples); an off-diagonal
+    term pairs two independent batches, whose noise cancels, so it estimates the signal alone. A batch's share of
+    signal is ``signal / s``; with m batches pooled, ``signal / (signal + noise / m)``.
+
+    :param products: the K x K matrix ``M`` of successive batches
+    :param min_gap: batches at least this far apart count as independent (2: an episode may run across two
+        consecutive batches)
+    :return: the signal, one batch's noise, and the signal's standard error (a jackknife that leaves out blocks of
+        ``min_gap`` consecutive batches, as the pairs that share a batch, or a neighbour's noise, are correlated)
+    """
+    n = len(products)
+    apart = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) >= min_gap
+    if n < 2 * min_gap + 1:
+        raise ValueError(f"{n} batches are too few for pairs {min_gap} apart and their standard error: pass more.")
+    signal = float(products[apart].mean())
+    left_out = []
+    for start in range(0, n, min_gap):
+        kept = np.ones(n, dtype=bool)
+        kept[start : start + min_gap] = False
+        left_out.append(products[apart & np.outer(kept, kept)].mean())
+    k = len(left_out)
+    standard_error = float(np.sqrt((k - 1) / k * np.sum((np.array(left_out) - np.mean(left_out)) ** 2)))
+    return signal, float(np.diag(products).mean()) - signal, standard_error
+
+
 def pcpo_projection(
     x: th.Tensor,
     p: th.Tensor | None,
@@ -138,9 +170,7 @@ def predicted_violation(x: th.Tensor, g: th.Tensor, b: float, target_kl: float, 
     return trpo_step_size(x, g, target_kl) * r + b
 
 
-def projection_is_active(
-    x: th.Tensor, g: th.Tensor, a: th.Tensor, b: float, target_kl: float, r: float | None = None
-) -> bool:
+def projection_is_active(x: th.Tensor, g: th.Tensor, a: th.Tensor, b: float, target_kl: float, r: float | None = None) -> bool:
     """
     :param r: the estimate of ``a . x`` (None: ``a . x`` itself, in-sample)
     :return: whether the TRPO step violates the linearised constraint (so p = H^-1 a is needed)

@@ -134,9 +134,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.leg_scale = leg_scale
         self.risk_fit_max_error = risk_fit_max_error
         if reference_estimator not in REFERENCE_ESTIMATORS:
-            raise ValueError(
-                f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}."
-            )
+            raise ValueError(f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}.")
         self.reference_estimator = reference_estimator
         # Phase-1 outcome (saved with the model).
         self.phase1_done = False

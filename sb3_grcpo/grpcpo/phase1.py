@@ -211,8 +211,7 @@ class ReferenceRollouts:
             termination_values = np.asarray(termination_values, dtype=np.float64).reshape(-1)
             if termination_values.shape[0] != self.n_episodes:
                 raise ValueError(
-                    f"termination_values needs one value per episode ({self.n_episodes}), got "
-                    f"{termination_values.shape[0]}."
+                    f"termination_values needs one value per episode ({self.n_episodes}), got {termination_values.shape[0]}."
                 )
         returns = np.zeros(self.n_steps, dtype=np.float64)
         for index, episode in enumerate(self.episode_slices()):

@@ -398,7 +398,7 @@ def fit_risk_network(
             f"The reference costs are (nearly) identical (std {sigma_raw:.3g}, mean {mu_ref:.4g}; e.g. a source that "
             f"never incurs cost on this body): sigma_ref is floored at {min_sigma:g} (with GRPCPO's reference measured "
             "per rollout: one cost unit per rollout, the estimator's resolution), so the limits mean \"no worse than "
-            "the reference policy\", within about that resolution, and the risk percentile reacts to any cost change.",
+            'the reference policy", within about that resolution, and the risk percentile reacts to any cost change.',
             RuntimeWarning,
             stacklevel=2,
         )

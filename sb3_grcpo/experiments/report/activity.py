@@ -9,6 +9,7 @@ the step). Evaluation rows of the same file carry none of them and are skipped.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -74,8 +75,13 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
 def activity_table(root: Path) -> pd.DataFrame:
     """One row per finished PCPO or GRPCPO training cell under ``root`` (a results folder) that kept its
     ``progress.csv`` and logged at least one update: the cell's env, method and seed, then :func:`constraint_activity`."""
+    return results_activity(load_results(root))
+
+
+def results_activity(results: list[dict[str, Any]]) -> pd.DataFrame:
+    """:func:`activity_table` of finished cells' results (with their folders, ``_dir``)."""
     rows: list[dict[str, Any]] = []
-    for result in load_results(root):
+    for result in results:
         folder = Path(result["_dir"])
         if result.get("kind") != "train" or result.get("algo") not in CONSTRAINED_ALGOS:
             continue
@@ -87,6 +93,54 @@ def activity_table(root: Path) -> pd.DataFrame:
         activity = constraint_activity(progress)
         rows.append({"env": result["env"], "method": result["method"], "seed": result["seed"], **activity})
     return pd.DataFrame(rows)
+
+
+#: A violated update left unprojected more often than this share of the violated ones: the test let them through.
+UNPROJECTED_SHARE_LIMIT = 0.1
+#: Below this median share of signal in the cost gradient (``a_signal_share``), a projection moves along noise.
+SIGNAL_SHARE_FLOOR = 0.05
+#: More projected steps than this share ended in a recovery step capped at the projection's KL bound.
+CAPPED_SHARE_LIMIT = 0.25
+
+
+def miss_reason(activity: dict[str, Any] | None) -> str:
+    """
+    Why a constrained cell ended above its limit, read off its training's constraint activity
+    (:func:`constraint_activity`): every cause that applies, in this order, joined by ``"; "``:
+
+    - no training log: nothing to say;
+    - never violated in training: the training rollouts stayed under the limit (the evaluation differs);
+    - violated updates left unprojected (more than :data:`UNPROJECTED_SHARE_LIMIT` of them): the test let them through;
+    - the cost gradient unresolved (median ``a_signal_share`` below :data:`SIGNAL_SHARE_FLOOR`): the projections
+      moved along the noise of ``a``, which does not move the cost;
+    - corrections beyond the step cap (capped recovery in more than :data:`CAPPED_SHARE_LIMIT` of the updates);
+    - none of these: projected, with a resolved gradient, and the cost did not come down (the first-order model
+      failed).
+
+    :param activity: the cell's :func:`constraint_activity`, or None where it kept no ``progress.csv``
+    :return: one line
+    """
+    if activity is None:
+        return "no training log kept (progress.csv), so no cause can be read off"
+    violated = int(activity["violated_updates"])
+    if violated == 0:
+        return "never violated in training: the training rollouts stayed under the limit, the evaluation did not"
+    unprojected = int(activity["violated_unprojected"])
+    causes = []
+    if unprojected > UNPROJECTED_SHARE_LIMIT * violated:
+        causes.append(f"violated in {violated} of {int(activity['updates'])} updates, not projected in {unprojected}")
+    signal = activity.get("a_signal_share_median", math.nan)
+    if not math.isnan(signal) and signal < SIGNAL_SHARE_FLOOR:
+        causes.append(f"cost gradient unresolved (median signal share {signal:.3f}): projections moved along noise")
+    capped = activity.get("capped_recovery_share", 0.0)
+    if capped > CAPPED_SHARE_LIMIT:
+        causes.append(f"corrections beyond the step cap (capped recovery in {capped:.0%} of the updates)")
+    if causes:
+        return "; ".join(causes)
+    return (
+        f"projected in {violated - unprojected} of {violated} violated updates with a resolved gradient, and the cost "
+        f"stayed up (mean b over the last quarter {activity['b_last_quarter']:.3g})"
+    )
 
 
 def update_quarters(progress: pd.DataFrame, keys: tuple[str, ...] = DIAGNOSIS_KEYS) -> dict[str, float]:

@@ -293,9 +293,9 @@ def robustness_table(frame: pd.DataFrame, collapse_share: float = COLLAPSE_SHARE
 def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
     """Every constrained training cell with a stochastic final evaluation: its cost in the units of its own
     constraint (the mean episode cost, or the pooled cost rate: the episodes' costs over their steps, with the
-    ratio estimator's standard error; the mean of the per-episode rates beside it) against its own final limit (PCPO's ``cost_limit`` /
-    ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it within one standard error of the
-    evaluation episodes (the stochastic policy's: the one the constraint is on)."""
+    ratio estimator's standard error; the mean of the per-episode rates beside it) against its own final limit
+    (PCPO's ``cost_limit`` / ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it within one
+    standard error of the evaluation episodes (the stochastic policy's: the one the constraint is on)."""
     from sb3_grcpo.experiments.arms import ARMS
 
     if cells.empty or "stoch_cost" not in cells:

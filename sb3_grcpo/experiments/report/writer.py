@@ -1,7 +1,6 @@
 """The markdown report of a results folder: every table, figure and claim, written by :func:`write_report`
 (what each file holds: :mod:`sb3_grcpo.experiments.report`)."""
 
-
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -14,7 +13,7 @@ from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, COST_MEAS
 from sb3_grcpo.experiments.cells import robot_of
 from sb3_grcpo.experiments.files import write_atomic, write_csv
 from sb3_grcpo.experiments.manifest import read_manifest
-from sb3_grcpo.experiments.report.activity import diagnosis_table
+from sb3_grcpo.experiments.report.activity import diagnosis_table, miss_reason, results_activity
 from sb3_grcpo.experiments.report.claims import (
     PaperFigures,
     budget_labels,
@@ -93,6 +92,18 @@ def _robustness_section(out: Path, table: pd.DataFrame, diagnosis: pd.DataFrame)
     return lines
 
 
+def with_miss_reasons(limits: pd.DataFrame, activity: pd.DataFrame) -> pd.DataFrame:
+    """The limit table with a ``why_missed`` column: for each cell above its limit, :func:`.activity.miss_reason`
+    of its training's constraint activity (empty for the cells within it)."""
+    keys = ["env", "method", "seed"]
+    by_cell = {tuple(row[k] for k in keys): row for row in activity.to_dict("records")} if not activity.empty else {}
+    reasons = [
+        "" if row["within_limit"] is not False else miss_reason(by_cell.get(tuple(row[k] for k in keys)))
+        for row in limits.to_dict("records")
+    ]
+    return limits.assign(why_missed=reasons)
+
+
 def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
     """Each constrained cell's stochastic final cost against its own final limit (``limit_table.csv|md``)."""
     write_csv(out / "limit_table.csv", table)
@@ -105,7 +116,9 @@ def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
         "standard error of the stochastic final evaluation (the policy the constraint is on); PCPO's limit is its "
         "`cost_limit` or `cost_rate_limit`, GRPCPO's its last d_t, each in its cost measure's units (a rate as it is "
         "constrained: pooled, the episodes' costs over their steps; `mean_episode_rate` is the mean of per-episode "
-        "rates).\n",
+        "rates). `why_missed`: for a cell above its limit, the first cause its training log shows (violated updates "
+        "left unprojected, a cost gradient that the rollouts do not resolve, corrections beyond the step cap, or a "
+        "first-order model that failed).\n",
         markdown,
     ]
 
@@ -259,7 +272,7 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
         sections += _robustness_section(out, robustness, diagnosis_table(results, robustness_subset))
     limits = limit_table(cells)
     if not limits.empty:
-        sections += _limit_section(out, limits)
+        sections += _limit_section(out, with_miss_reasons(limits, results_activity(results)))
 
     bin_width = min(int(m.get("eval_freq", 10_000)) for m in manifests.values())
     figures = write_figures(out, cells, evals, trains, ablation_runs, bin_width, robustness_runs)
