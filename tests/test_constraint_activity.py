@@ -126,3 +126,22 @@ def test_the_limit_table_explains_only_the_cells_that_miss():
         "violated in 8 of 8 updates, not projected in 8",
         "no training log kept (progress.csv), so no cause can be read off",
     ]
+
+
+def test_the_activity_says_where_the_measured_cost_and_the_signal_share_went():
+    n = 8
+    progress = _progress(
+        [0.1] * n,
+        [1.0] * n,
+        **{
+            "train/measured_cost": [0.4, 0.4, 0.3, 0.3, 0.2, 0.2, 0.1, 0.3],
+            "train/capped_recovery": [0.0] * n,
+            "train/a_signal_share": [0.4, 0.2, 0.1, 0.1, 0.1, 0.1, 0.0, 0.02],
+        },
+    )
+    activity = constraint_activity(progress)
+    assert activity["measured_cost_first_quarter"] == pytest.approx(0.4)
+    assert activity["measured_cost_last_quarter"] == pytest.approx(0.2)
+    assert activity["measured_cost_sd_last_quarter"] == pytest.approx(pd.Series([0.1, 0.3]).std())
+    assert activity["a_signal_share_first_quarter"] == pytest.approx(0.3)
+    assert activity["a_signal_share_last_quarter"] == pytest.approx(0.01)

@@ -41,8 +41,10 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
     :return: ``updates``; ``violated_updates`` and ``violated_share`` (b > 0), ``projected_share``,
         ``violated_unprojected`` (updates whose constraint was violated but whose step was not projected: the
         first-order test said the step keeps or restores it), ``projected_unviolated``; ``recovery_share``,
-        ``rejected_share``; ``b_last_quarter`` (the mean b over the last quarter of the updates); for runs that
-        logged them, ``capped_recovery_share`` and ``a_signal_share_median`` (the cross-fitted update's); for GRPCPO,
+        ``rejected_share``; ``b_last_quarter`` (the mean b over the last quarter of the updates); the measured cost's
+        mean over the first and the last quarter and its standard deviation over the last (one rollout's spread);
+        for runs that logged them, ``capped_recovery_share`` and ``a_signal_share_median`` (the cross-fitted update's,
+        with its medians over the first and the last quarter); for GRPCPO,
         ``risk_percentile_last_quarter`` and ``risk_threshold_last`` (delta_t after the last update)
     :raises ValueError: when no row has ``train/b`` (not a PCPO or GRPCPO run)
     """
@@ -63,9 +65,16 @@ def constraint_activity(progress: pd.DataFrame) -> dict[str, float]:
         "rejected_share": float((updates["train/step_fraction"] == 0).mean()),
         "b_last_quarter": float(last_quarter["train/b"].mean()),
     }
+    first_quarter = updates.head(max(len(updates) // 4, 1))
+    if "train/measured_cost" in updates:  # where the cost went, against one rollout's spread
+        row["measured_cost_first_quarter"] = float(first_quarter["train/measured_cost"].mean())
+        row["measured_cost_last_quarter"] = float(last_quarter["train/measured_cost"].mean())
+        row["measured_cost_sd_last_quarter"] = float(last_quarter["train/measured_cost"].std())
     if "train/capped_recovery" in updates:  # the cross-fitted update's own figures (runs made since it)
         row["capped_recovery_share"] = float((updates["train/capped_recovery"] > 0).mean())
         row["a_signal_share_median"] = float(updates["train/a_signal_share"].median())
+        row["a_signal_share_first_quarter"] = float(first_quarter["train/a_signal_share"].median())
+        row["a_signal_share_last_quarter"] = float(last_quarter["train/a_signal_share"].median())
     if "train/risk_percentile" in updates:
         row["risk_percentile_last_quarter"] = float(last_quarter["train/risk_percentile"].mean())
         row["risk_threshold_last"] = float(updates["train/risk_threshold_next"].iloc[-1])

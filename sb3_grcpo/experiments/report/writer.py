@@ -116,7 +116,7 @@ def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
         "standard error of the stochastic final evaluation (the policy the constraint is on); PCPO's limit is its "
         "`cost_limit` or `cost_rate_limit`, GRPCPO's its last d_t, each in its cost measure's units (a rate as it is "
         "constrained: pooled, the episodes' costs over their steps; `mean_episode_rate` is the mean of per-episode "
-        "rates). `why_missed`: for a cell above its limit, the first cause its training log shows (violated updates "
+        "rates). `why_missed`: for a cell above its limit, every cause its training log shows (violated updates "
         "left unprojected, a cost gradient that the rollouts do not resolve, corrections beyond the step cap, or a "
         "first-order model that failed).\n",
         markdown,
