@@ -468,3 +468,39 @@ def test_the_cross_fitted_test_can_size_its_correction_in_sample():
         assert p is not None
     assert estimates["cross_fit_test"].r == pytest.approx(estimates["cross_fit"].r)
     assert estimates["cross_fit"].s is not None and estimates["cross_fit_test"].s is None
+
+
+@pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])
+def test_project_every_violation_projects_each_violated_update_whatever_the_prediction(projection_estimate, tmp_path):
+    """The shared-noise task of the test above, with ``project_every_violation``: every update whose constraint is
+    violated is projected, with either estimate (even the in-sample one, whose shared noise predicts that the reward
+    step fixes it). Cross-fitted, the exact expected cost falls to the limit; in sample it does not even so, as the
+    in-sample s counts the noise of a and sizes each correction too small."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_grcpo.envs.toy import SharedNoiseEnv, expected_shared_noise_cost
+
+    limit, obs_dim = 0.9, 8
+    env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=obs_dim), n_envs=1, seed=0)
+    model = PCPO(
+        "MlpPolicy",
+        env,
+        cost_measure="rate",
+        cost_rate_limit=limit,
+        n_steps=256,
+        batch_size=64,
+        n_critic_updates=5,
+        policy_kwargs=dict(net_arch=[32]),
+        projection_estimate=projection_estimate,
+        project_every_violation=True,
+        seed=0,
+    )
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(256 * 20)
+    updates = pd.read_csv(tmp_path / "progress.csv").dropna(subset=["train/b"])
+    violated = updates[updates["train/b"] > 0]
+    assert len(violated) >= 5 and (violated["train/projection_active"] > 0).all()
+    assert violated["train/violated_unprojected"].sum() == 0
+    assert (violated["train/constraint_prediction"] < 0).any()  # PCPO's own test would have skipped some of them
+    cost = expected_shared_noise_cost(model, obs_dim)
+    assert cost <= limit + 0.01 if projection_estimate == "cross_fit" else cost > limit + 0.05

@@ -123,6 +123,16 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 ),
             ),
             Arm(
+                "pcpo_rate_every_violation",
+                "pcpo",
+                "pcpo",
+                {**RATE, "project_every_violation": True},
+                description=(
+                    "PCPO from scratch, rate measure, every violated update projected, a predicted help of the reward "
+                    "step not counted (project_every_violation=True)"
+                ),
+            ),
+            Arm(
                 "grpcpo",
                 "grpcpo",
                 "grpcpo",
@@ -279,7 +289,15 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
             # settings.
             Study(
                 "robust",
-                arms=("trpo", "pcpo", "pcpo_rate_in_sample", "pcpo_rate", "pcpo_rate_cross_fit_test", "pcpo_rate_confident"),
+                arms=(
+                    "trpo",
+                    "pcpo",
+                    "pcpo_rate_in_sample",
+                    "pcpo_rate",
+                    "pcpo_rate_cross_fit_test",
+                    "pcpo_rate_confident",
+                    "pcpo_rate_every_violation",
+                ),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),

@@ -215,6 +215,12 @@ class PCPO(OnPolicyAlgorithm):
         every published PCPO do (this package's update before the cross-fitted one, bit for bit); "cross_fit_test"
         decides with the cross-fitted products but sizes the correction with the in-sample s (which counts the noise
         of a, so the correction is smaller and its KL stays near the trust region where a is mostly noise)
+    :param project_every_violation: False (default, PCPO's test): a violated constraint (b > 0) is left unprojected
+        when the reward step is predicted to restore it (``b + a . d <= 0``). True: every violated update is
+        projected, and the correction counts a predicted cost increase of the reward step but not a predicted
+        decrease, so it is sized as if the reward step did not lower the cost. Where the cost gradient is not
+        resolved by one rollout, an unbiased prediction is mostly noise, and skips about as many violated
+        updates as its noise crosses -b
     :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
     :param cg_damping: Damping added to the Fisher-vector products
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
@@ -267,6 +273,7 @@ class PCPO(OnPolicyAlgorithm):
         target_kl: float = 0.01,
         max_projection_kl: float | None = None,
         projection_estimate: str = PROJECTION_ESTIMATES[0],
+        project_every_violation: bool = False,
         cg_max_steps: int = 15,
         cg_damping: float = 0.1,
         line_search_shrinking_factor: float = 0.8,
@@ -374,6 +381,7 @@ class PCPO(OnPolicyAlgorithm):
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
         self.projection_estimate = projection_estimate
+        self.project_every_violation = project_every_violation
         self.cg_max_steps = cg_max_steps
         self.cg_damping = cg_damping
         self.line_search_shrinking_factor = line_search_shrinking_factor
@@ -808,7 +816,10 @@ class PCPO(OnPolicyAlgorithm):
         x = solve_fisher_system(hvp, g, max_iter=self.cg_max_steps)
         estimates, p = self.constraint_estimates(terms, x, a_eff, linearization.gradient_scale)
         prediction = predicted_violation(x, g, b, self.target_kl, estimates.r)
-        active = linearization.recovery or prediction > 0.0
+        r_used = estimates.r
+        if self.project_every_violation and b > 0.0 and r_used < 0.0:
+            r_used = 0.0  # the reward step's predicted help is not counted: the violation is corrected as it stands
+        active = linearization.recovery or predicted_violation(x, g, b, self.target_kl, r_used) > 0.0
         capped_recovery = False
         if linearization.recovery:
             # A violated constraint with a flat map: a pure natural-gradient step down the cost. Its
@@ -818,7 +829,7 @@ class PCPO(OnPolicyAlgorithm):
         else:
             if p is None and active and self.projection == "kl":
                 p = solve_fisher_system(hvp, a_eff, max_iter=self.cg_max_steps)
-            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection, r=estimates.r, s=estimates.s)
+            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection, r=r_used, s=estimates.s)
 
         kl_bound = self.projection_kl_bound if active else self.target_kl
         if active and not linearization.recovery and terms.halves is not None and p is not None:
