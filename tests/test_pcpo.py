@@ -322,6 +322,25 @@ def test_policy_gradients_are_the_surrogates_slopes_and_leave_the_policy_unchang
     assert kl.item() == pytest.approx(quadratic, rel=0.1)
 
 
+def shared_noise_model(obs_dim: int, limit: float, **kwargs) -> PCPO:
+    """PCPO on SharedNoiseEnv with a rate limit: 256 samples per rollout against 356 actor parameters."""
+    from sb3_grcpo.envs.toy import SharedNoiseEnv
+
+    env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=obs_dim), n_envs=1, seed=0)
+    return PCPO(
+        "MlpPolicy",
+        env,
+        cost_measure="rate",
+        cost_rate_limit=limit,
+        n_steps=256,
+        batch_size=64,
+        n_critic_updates=5,
+        policy_kwargs=dict(net_arch=[32]),
+        seed=0,
+        **kwargs,
+    )
+
+
 @pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])
 def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_noise(projection_estimate, tmp_path):
     """Known answer: on SharedNoiseEnv the reward step does not change the cost (different action dimensions) but
@@ -331,22 +350,10 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
     in sample, the shared noise makes a . d look negative, so they are not, and the cost stays."""
     from stable_baselines3.common.logger import configure
 
-    from sb3_grcpo.envs.toy import SharedNoiseEnv, expected_shared_noise_cost
+    from sb3_grcpo.envs.toy import expected_shared_noise_cost
 
     limit, obs_dim = 0.9, 8
-    env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=obs_dim), n_envs=1, seed=0)
-    model = PCPO(
-        "MlpPolicy",
-        env,
-        cost_measure="rate",
-        cost_rate_limit=limit,
-        n_steps=256,
-        batch_size=64,
-        n_critic_updates=5,
-        policy_kwargs=dict(net_arch=[32]),
-        projection_estimate=projection_estimate,
-        seed=0,
-    )
+    model = shared_noise_model(obs_dim, limit, projection_estimate=projection_estimate)
     actor = [*model.policy.mlp_extractor.policy_net.parameters(), *model.policy.action_net.parameters()]
     assert sum(p.numel() for p in actor) + 2 > model.n_steps  # (+2: the log std)
     assert expected_shared_noise_cost(model, obs_dim) == pytest.approx(1.0, abs=0.02)
@@ -478,23 +485,10 @@ def test_project_every_violation_projects_each_violated_update_whatever_the_pred
     in-sample s counts the noise of a and sizes each correction too small."""
     from stable_baselines3.common.logger import configure
 
-    from sb3_grcpo.envs.toy import SharedNoiseEnv, expected_shared_noise_cost
+    from sb3_grcpo.envs.toy import expected_shared_noise_cost
 
     limit, obs_dim = 0.9, 8
-    env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=obs_dim), n_envs=1, seed=0)
-    model = PCPO(
-        "MlpPolicy",
-        env,
-        cost_measure="rate",
-        cost_rate_limit=limit,
-        n_steps=256,
-        batch_size=64,
-        n_critic_updates=5,
-        policy_kwargs=dict(net_arch=[32]),
-        projection_estimate=projection_estimate,
-        project_every_violation=True,
-        seed=0,
-    )
+    model = shared_noise_model(obs_dim, limit, projection_estimate=projection_estimate, project_every_violation=True)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(256 * 20)
     updates = pd.read_csv(tmp_path / "progress.csv").dropna(subset=["train/b"])
