@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Two of PCPO's options against the default on Walker2dLongLeg (PCPO rate from scratch, seed 0, 300k steps, the
+# protocol of ../reproduce.sh): the KL cap of a projected step at 2 x target_kl instead of 5 x
+# (`max_projection_kl=0.02`), and every violated update projected (`project_every_violation=True`). Each in its own
+# results folder (the manifest records the override); the default's cell is ../cells.
+#
+#   bash benchmarks/results/evaluation/pcpo_rate_cross_fit/options/reproduce.sh     # run (or resume), snapshot, report
+#   PART=report bash ...options/reproduce.sh                                          # only the snapshots' reports
+set -euo pipefail
+HERE="$(cd "$(dirname "$0")" && pwd)"
+cd "$HERE/../../../../.."
+PART="${PART:-all}"
+S=(python -m sb3_grcpo.experiments)
+for option in "max_projection_kl_2x pcpo:max_projection_kl=0.02" "every_violation pcpo:project_every_violation=True"; do
+  read -r name override <<<"$option"
+  results="runs/w2d_option_$name"
+  if [[ "$PART" == all ]]; then
+    "${S[@]}" compare --robots Walker2d --variants LongLeg --seeds 0 --methods pcpo_rate --budget 300000 \
+      --results-dir "$results" --eval-freq 25000 --eval-episodes 5 --workers 1 --override "$override"
+    bash benchmarks/snapshot_cells.sh "$results" "$HERE/$name/cells"
+  fi
+  "${S[@]}" report --results-dir "$HERE/$name/cells" --out "$HERE/$name/report"
+done
