@@ -561,3 +561,20 @@ def test_the_risk_map_plot_needs_matplotlib_when_the_callback_is_built(monkeypat
     with pytest.raises(ImportError, match="pip install matplotlib"):
         ReferenceCostCallback(plot_path=tmp_path / "risk.png")
     ReferenceCostCallback(plot_path=None)  # without a plot, matplotlib is not needed
+
+
+def test_a_source_quantile_below_zero_becomes_a_limit_of_zero(tmp_path):
+    """A source that (nearly) never tilts on the new body has sigma_ref floored, and its quantile at delta_target can
+    land a hair below zero (seen: -8.7e-6 per step on HopperShortLeg); PCPO refuses a negative limit, and no cost is
+    below zero, so the arm's limit is zero."""
+    from sb3_grcpo import PCPO
+    from sb3_grcpo.experiments.files import write_json
+    from sb3_grcpo.experiments.models import source_quantile_limit
+
+    experiment = Experiment(str(tmp_path))
+    reference = tmp_path / train_cell(ENV, "grpcpo_rate", 0) / "result.json"
+    write_json(reference, {"cost_measure": "rate", "grpcpo": {"reference_quantile_at_delta_target": -8.7e-6}})
+    key, limit = source_quantile_limit(experiment, ENV, "pcpo_source_quantile_rate", 0, "rate")
+    assert (key, limit) == ("cost_rate_limit", 0.0)
+    with pytest.raises(ValueError, match="cost_rate_limit must be a finite cost per step >= 0"):
+        PCPO("MlpPolicy", ENV, cost_measure="rate", cost_rate_limit=-8.7e-6)

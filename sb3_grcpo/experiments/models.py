@@ -110,7 +110,9 @@ def source_quantile_limit(experiment: Experiment, env: str, method: str, seed: i
             f"{spec.name} takes a {cost_measure!r} limit, but its GRPCPO cell {reference_cell} used cost_measure="
             f"{reference_measure!r}: drop the --override of cost_measure, or use a new --results-dir."
         )
-    limit = float(result["grpcpo"]["reference_quantile_at_delta_target"])
+    # A source that (nearly) never incurs cost on the new body has its sigma_ref floored, which can put
+    # mu_ref + sigma_ref * h_psi^-1(delta) a hair below zero; no cost is, so the quantile is zero then.
+    limit = max(0.0, float(result["grpcpo"]["reference_quantile_at_delta_target"]))
     return ("cost_rate_limit" if cost_measure == "rate" else "cost_limit"), limit
 
 
