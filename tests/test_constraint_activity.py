@@ -114,6 +114,7 @@ def test_the_limit_table_explains_only_the_cells_that_miss():
             "env": ["HopperLongLeg-v4"] * 3,
             "method": ["pcpo_rate"] * 3,
             "seed": [0, 1, 2],
+            "final_limit": [0.025, 0.025, -1e-4],
             "within_limit": [True, False, False],
         }
     )
@@ -124,7 +125,8 @@ def test_the_limit_table_explains_only_the_cells_that_miss():
     assert table["why_missed"].tolist() == [
         "",
         "violated in 8 of 8 updates, not projected in 8",
-        "no training log kept (progress.csv), so no cause can be read off",
+        "a limit at or below zero (the source never incurs this cost on this body); no training log kept "
+        "(progress.csv), so no cause can be read off",
     ]
 
 

@@ -94,13 +94,19 @@ def _robustness_section(out: Path, table: pd.DataFrame, diagnosis: pd.DataFrame)
 
 def with_miss_reasons(limits: pd.DataFrame, activity: pd.DataFrame) -> pd.DataFrame:
     """The limit table with a ``why_missed`` column: for each cell above its limit, :func:`.activity.miss_reason`
-    of its training's constraint activity (empty for the cells within it)."""
+    of its training's constraint activity, after "a limit at or below zero" where its limit is (a relative limit
+    from a source that never incurs the cost on the new body); empty for the cells within their limits."""
     keys = ["env", "method", "seed"]
     by_cell = {tuple(row[k] for k in keys): row for row in activity.to_dict("records")} if not activity.empty else {}
-    reasons = [
-        "" if row["within_limit"] is not False else miss_reason(by_cell.get(tuple(row[k] for k in keys)))
-        for row in limits.to_dict("records")
-    ]
+    reasons = []
+    for row in limits.to_dict("records"):
+        if row["within_limit"] is not False:
+            reasons.append("")
+            continue
+        reason = miss_reason(by_cell.get(tuple(row[k] for k in keys)))
+        if row["final_limit"] <= 0.0:  # the reference quantile of a source that (nearly) never incurs the cost
+            reason = f"a limit at or below zero (the source never incurs this cost on this body); {reason}"
+        reasons.append(reason)
     return limits.assign(why_missed=reasons)
 
 
