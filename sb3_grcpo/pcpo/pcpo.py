@@ -816,10 +816,10 @@ class PCPO(OnPolicyAlgorithm):
         x = solve_fisher_system(hvp, g, max_iter=self.cg_max_steps)
         estimates, p = self.constraint_estimates(terms, x, a_eff, linearization.gradient_scale)
         prediction = predicted_violation(x, g, b, self.target_kl, estimates.r)
-        r_used = estimates.r
-        if self.project_every_violation and b > 0.0 and r_used < 0.0:
-            r_used = 0.0  # the reward step's predicted help is not counted: the violation is corrected as it stands
-        active = linearization.recovery or predicted_violation(x, g, b, self.target_kl, r_used) > 0.0
+        every_violation = self.project_every_violation and b > 0.0
+        active = linearization.recovery or prediction > 0.0 or every_violation
+        # with every violation projected, the reward step's predicted help is not counted in the correction
+        r_used = max(estimates.r, 0.0) if every_violation else estimates.r
         capped_recovery = False
         if linearization.recovery:
             # A violated constraint with a flat map: a pure natural-gradient step down the cost. Its
