@@ -1,23 +1,30 @@
 """Evaluate a policy's return and safety cost: SB3's ``evaluate_policy`` and ``EvalCallback`` plus ``info["cost"]``.
 
 Costs are read (:func:`~sb3_grcpo.common.costs.read_cost`) and summed per episode
-(:class:`~sb3_grcpo.common.costs.EpisodeCostTracker`) through ``evaluate_policy``'s per-step callback,
-with the same episode bookkeeping as the rewards, so the i-th cost belongs to the i-th reward; the
-statistics are :func:`~sb3_grcpo.common.costs.summarize_episodes`'.
+(:class:`~sb3_grcpo.common.costs.EpisodeCostTracker`) step by step, with the same episode bookkeeping as the
+rewards, so the i-th cost belongs to the i-th reward; the statistics are :func:`~sb3_grcpo.common.costs.summarize_episodes`'.
 
 - :func:`evaluate_with_cost`: one evaluation, its statistics.
 - :class:`CostEvalCallback`: SB3's ``EvalCallback`` with the same cost statistics at every evaluation
   (the one cost-aware evaluation callback: the experiment runner and the zoo plugin use it).
-- :func:`make_eval_env`: the one builder of an evaluation env with its frozen VecNormalize.
+- :func:`make_eval_env`: the one builder of an evaluation env with its frozen VecNormalize: an
+  :class:`EvaluationVecEnv` of :data:`EVAL_ENVS` envs that runs the episodes side by side, one batched policy
+  call per step, in the order and from the initial states a single env seeded once would run them.
+- :func:`run_evaluation`: the one runner of evaluation episodes, under both.
 """
 
 from __future__ import annotations
 
+import copy
+import os
+import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import seeding
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -33,7 +40,65 @@ from stable_baselines3.common.vec_env import (
 from sb3_grcpo.common.buffers import CostRolloutBuffer
 from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, summarize_episodes
 
-__all__ = ["CostEvalCallback", "evaluate_with_cost", "make_eval_env", "summarize_episodes"]
+__all__ = [
+    "EVAL_ENVS",
+    "CostEvalCallback",
+    "EvaluationRun",
+    "EvaluationVecEnv",
+    "evaluate_with_cost",
+    "make_eval_env",
+    "run_evaluation",
+    "summarize_episodes",
+]
+
+#: Envs an evaluation env built by :func:`make_eval_env` runs side by side.
+EVAL_ENVS = 10
+
+
+class EvaluationVecEnv(DummyVecEnv):
+    """
+    A DummyVecEnv whose sub-envs run one evaluation's episodes side by side: :func:`run_evaluation` hands each
+    episode to a free sub-env and gives it the initial state that a single env, seeded once with this VecEnv's
+    seed and reset after every episode, would draw for it (the protocol of SB3's ``evaluate_policy`` on one
+    env). So ``n_envs`` envs run the same episodes, from the same initial states and in the same order, as one
+    env runs them, with one batched policy call per step.
+
+    The initial states are drawn by a spare copy of the env (made by the first env's constructor), reset
+    with the stream's generator, so nothing is assumed about how an env draws them. As ``evaluate_policy``,
+    an evaluation of n episodes uses n draws and drops one: the single env's auto-reset after its last
+    episode, whose state the next evaluation's reset replaces.
+
+    :param env_fns: the sub-envs' constructors (as DummyVecEnv's; :func:`make_eval_env` passes them)
+    """
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]]) -> None:
+        super().__init__(env_fns)
+        self._draw_env = env_fns[0]()
+        self._stream_seed: int | None = None
+        self._stream: np.random.Generator | None = None
+
+    def seed(self, seed: int | None = None) -> Any:
+        """Seed the stream of initial states (and, as DummyVecEnv, the sub-envs' first resets)."""
+        self._stream_seed, self._stream = seed, None
+        return super().seed(seed)
+
+    def draw_episode_starts(self, n_episodes: int) -> list[np.random.Generator]:
+        """
+        :param n_episodes: the evaluation's number of episodes
+        :return: one generator per episode, in order: the env's ``np_random`` just before that episode's reset
+        """
+        if self._stream is None:
+            self._stream = seeding.np_random(self._stream_seed)[0]
+        starts = []
+        for _ in range(n_episodes + 1):  # + the single env's auto-reset after the last episode
+            starts.append(copy.deepcopy(self._stream))
+            self._draw_env.unwrapped.np_random = self._stream
+            self._draw_env.reset()
+        return starts[:n_episodes]
+
+    def close(self) -> None:
+        self._draw_env.close()
+        super().close()
 
 
 def make_eval_env(
@@ -41,10 +106,11 @@ def make_eval_env(
     seed: int,
     normalization: VecNormalize | str | Path | None = None,
     norm_reward: bool = False,
+    n_envs: int = EVAL_ENVS,
 ) -> VecEnv:
     """
-    One Monitor-wrapped env (``make_vec_env``, seeded) for evaluation, with a frozen VecNormalize when the
-    policy saw normalised observations.
+    The evaluation env: an :class:`EvaluationVecEnv` of Monitor-wrapped envs (``make_vec_env``, seeded), with a
+    frozen VecNormalize when the policy saw normalised observations.
 
     :param env_id: the env id
     :param seed: the env's seed
@@ -53,9 +119,11 @@ def make_eval_env(
         evaluation), a saved ``vecnormalize.pkl`` (loaded, then frozen), or None (no VecNormalize)
     :param norm_reward: keep normalising rewards (what a rollout that trains on them needs); evaluation
         reports raw rewards either way (Monitor's)
+    :param n_envs: envs run side by side (:class:`EvaluationVecEnv`); the episodes and their initial states do
+        not depend on it
     :return: the VecEnv
     """
-    venv: VecEnv = make_vec_env(env_id, n_envs=1, seed=seed)
+    venv: VecEnv = make_vec_env(env_id, n_envs=n_envs, seed=seed, vec_env_cls=EvaluationVecEnv)
     if normalization is None:
         return venv
     if isinstance(normalization, VecNormalize):
@@ -68,7 +136,8 @@ def make_eval_env(
 
 
 class _CostRecorder:
-    """``evaluate_policy`` callback: each env episode's cost, reward and length.
+    """Each env episode's cost, reward and length, step by step (``evaluate_policy``'s per-step callback, or
+    :func:`run_evaluation`'s side-by-side loop).
 
     An episode ends where ``evaluate_policy`` ends one: at ``done``, and when the env is
     Monitor-wrapped only where ``info`` holds Monitor's ``"episode"``. Its reward and length are then
@@ -86,10 +155,26 @@ class _CostRecorder:
         self.required = required
         self.tracker = EpisodeCostTracker(env.num_envs)
         self.episodes: list[CostEpisode] = []
+        self.successes: list[bool] = []  # info["is_success"] at the end of the episodes that report one
         self.has_costs: bool | None = None  # unknown until the first step
 
     def __call__(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         i, info = locals_["i"], locals_["info"]
+        if self.vec_normalize is not None:
+            reward = float(self.vec_normalize.get_original_reward()[i])
+        else:
+            reward = float(locals_["reward"])
+        self.record(i, info, reward, bool(locals_["done"]), locals_["is_monitor_wrapped"])
+
+    def record(self, i: int, info: dict[str, Any], reward: float, done: bool, monitored: bool) -> CostEpisode | None:
+        """
+        One step of sub-env ``i``.
+
+        :param reward: its raw reward
+        :param done: the step ended the sub-env's episode (terminated or truncated)
+        :param monitored: the sub-env is Monitor-wrapped
+        :return: the episode the step finished, if any (also appended to :attr:`episodes`)
+        """
         cost = read_cost(info, f"The evaluation env (sub-env {i})", required=self.required or bool(self.has_costs))
         if self.has_costs is None:
             self.has_costs = cost is not None
@@ -98,22 +183,21 @@ class _CostRecorder:
                 f"The evaluation env (sub-env {i}) reported info['cost'] only after steps without one: an env must "
                 "report a cost on every step or on none."
             )
-        if self.vec_normalize is not None:
-            reward = float(self.vec_normalize.get_original_reward()[i])
-        else:
-            reward = float(locals_["reward"])
-        monitored = locals_["is_monitor_wrapped"]
-        ended = bool(locals_["done"]) and (not monitored or "episode" in info)
+        ended = done and (not monitored or "episode" in info)
         episode = self.tracker.step_env(i, 0.0 if cost is None else cost, ended, reward)
-        if episode is not None:
-            if monitored:  # what evaluate_policy returns: Monitor's raw return and length
-                episode = CostEpisode(
-                    cost=episode.cost,
-                    length=int(info["episode"]["l"]),
-                    reward=float(info["episode"]["r"]),
-                    violating_steps=episode.violating_steps,
-                )
-            self.episodes.append(episode)
+        if episode is None:
+            return None
+        if monitored:  # what evaluate_policy returns: Monitor's raw return and length
+            episode = CostEpisode(
+                cost=episode.cost,
+                length=int(info["episode"]["l"]),
+                reward=float(info["episode"]["r"]),
+                violating_steps=episode.violating_steps,
+            )
+        if info.get("is_success") is not None:
+            self.successes.append(bool(info["is_success"]))
+        self.episodes.append(episode)
+        return episode
 
     def summary(self) -> dict[str, Any] | None:
         """:func:`summarize_episodes` of the recorded episodes (None when the env reports no costs)."""
@@ -124,13 +208,118 @@ class _CostRecorder:
         )
 
 
+class EvaluationRun(NamedTuple):
+    """The episodes of one evaluation.
+
+    :param episodes: in the order a single env runs them, with Monitor's reward and length
+    :param stats: :func:`~sb3_grcpo.common.costs.summarize_episodes`' statistics (None when the env reports
+        no cost and none was required)
+    :param successes: ``info["is_success"]`` of the episodes that report one (EvalCallback's success rate)
+    """
+
+    episodes: list[CostEpisode]
+    stats: dict[str, Any] | None
+    successes: list[bool]
+
+
+def run_evaluation(
+    model: Any, env: VecEnv, n_eval_episodes: int, deterministic: bool = True, require_cost: bool = True
+) -> EvaluationRun:
+    """
+    Run ``n_eval_episodes`` episodes of ``model`` on ``env`` and record each one's reward, length and cost.
+
+    On an :class:`EvaluationVecEnv` (what :func:`make_eval_env` builds) the episodes run side by side, one
+    batched ``predict`` per step for all running sub-envs, each from the initial state a single env would
+    draw for it; a sub-env that finishes takes the next episode, and no step is spent on an episode that is
+    not counted. The observations go through the VecNormalize's frozen statistics, the rewards are the raw
+    ones (Monitor's). On any other VecEnv: SB3's ``evaluate_policy``, the costs read by its per-step callback.
+
+    The episodes and their initial states are those of ``evaluate_policy`` on one env. The trajectories
+    agree with it up to floating point: a batched forward pass can differ from a single-row one in the last
+    bits, and a MuJoCo episode can amplify that (a deterministic Hopper episode's return moved by about 0.1).
+
+    :param model: anything with SB3's ``predict``
+    :param env: the evaluation VecEnv
+    :param n_eval_episodes: number of episodes
+    :param deterministic: deterministic actions
+    :param require_cost: False: an env that reports no cost at all is evaluated without costs (``stats`` None)
+    :return: the episodes and their statistics
+    """
+    vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
+    side_by_side = env if isinstance(env, EvaluationVecEnv) else unwrap_vec_wrapper(env, EvaluationVecEnv)
+    recorder = _CostRecorder(env, required=require_cost)
+    was_training = vec_normalize.training if vec_normalize is not None else None
+    try:
+        if vec_normalize is not None:
+            vec_normalize.training = False
+        if isinstance(side_by_side, EvaluationVecEnv):
+            _run_side_by_side(model, side_by_side, vec_normalize, n_eval_episodes, deterministic, recorder)
+        else:
+            evaluate_policy(
+                model,
+                env,
+                n_eval_episodes=n_eval_episodes,
+                deterministic=deterministic,
+                callback=recorder,
+                return_episode_rewards=True,
+                warn=False,
+            )
+    finally:
+        if vec_normalize is not None:
+            vec_normalize.training = was_training  # type: ignore[assignment]
+    return EvaluationRun(recorder.episodes, recorder.summary(), recorder.successes)
+
+
+def _run_side_by_side(
+    model: Any,
+    venv: EvaluationVecEnv,
+    vec_normalize: VecNormalize | None,
+    n_episodes: int,
+    deterministic: bool,
+    recorder: _CostRecorder,
+) -> None:
+    """:func:`run_evaluation` on an :class:`EvaluationVecEnv`; leaves the episodes in ``recorder``, in order."""
+    starts = venv.draw_episode_starts(n_episodes)
+    envs = venv.envs
+    observations = np.zeros((len(envs), *venv.observation_space.shape), dtype=venv.observation_space.dtype)
+    running: dict[int, int] = {}  # sub-env -> the index of the episode it runs
+    next_episode = 0
+
+    def start(index: int) -> None:
+        nonlocal next_episode
+        envs[index].unwrapped.np_random = starts[next_episode]
+        observations[index] = envs[index].reset()[0]
+        running[index] = next_episode
+        next_episode += 1
+
+    for index in range(min(len(envs), n_episodes)):
+        start(index)
+    finished: dict[int, CostEpisode] = {}
+    while running:
+        active = sorted(running)
+        batch = observations[active]
+        if vec_normalize is not None:
+            batch = vec_normalize.normalize_obs(batch)
+        actions, _ = model.predict(batch, deterministic=deterministic)
+        for index, action in zip(active, actions, strict=True):
+            observation, reward, terminated, truncated, info = envs[index].step(action)
+            observations[index] = observation
+            episode = recorder.record(index, info, float(reward), terminated or truncated, monitored=True)
+            if episode is not None:
+                finished[running.pop(index)] = episode
+                if next_episode < n_episodes:
+                    start(index)
+    recorder.episodes = [finished[k] for k in range(n_episodes)]
+
+
 def evaluate_with_cost(
     model: Any,
     env: gym.Env | VecEnv,
     n_eval_episodes: int = 50,
     deterministic: bool = True,
 ) -> dict[str, Any]:
-    """Run ``n_eval_episodes`` episodes; report return, episode cost, violations and lengths.
+    """Run ``n_eval_episodes`` episodes (:func:`run_evaluation`); report return, episode cost, violations and
+    lengths.
 
     Rewards are the raw env rewards: Monitor's when the env is Monitor-wrapped (a plain
     ``gym.Env`` is wrapped here), else the sum of ``VecNormalize.get_original_reward()``
@@ -142,8 +331,10 @@ def evaluate_with_cost(
     :class:`~sb3_grcpo.envs.TiltCost`'s (for another cost, the mean cost per step).
 
     :param model: anything with SB3's ``predict`` (an algorithm or a policy)
-    :param env: a ``gym.Env`` or ``VecEnv`` whose steps report ``info["cost"]``
-    :param n_eval_episodes: number of episodes (split over the envs as ``evaluate_policy`` does)
+    :param env: a ``gym.Env`` or ``VecEnv`` whose steps report ``info["cost"]`` (:func:`make_eval_env`'s runs
+        its episodes side by side)
+    :param n_eval_episodes: number of episodes (split over the envs as ``evaluate_policy`` does on another
+        VecEnv)
     :param deterministic: deterministic actions
     :return: dict with ``mean_reward``, ``std_reward``, ``mean_cost``, ``std_cost``,
         ``mean_length``, ``std_length``, ``violation_rate`` (share of episodes with cost > 0),
@@ -159,28 +350,9 @@ def evaluate_with_cost(
             raise TypeError(f"env must be a gymnasium.Env or an SB3 VecEnv, got {type(env).__name__}.")
         gym_env = env if _is_monitor_wrapped(env) else Monitor(env)
         env = DummyVecEnv([lambda: gym_env])
-
-    vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
-    was_training = vec_normalize.training if vec_normalize is not None else None
-    recorder = _CostRecorder(env)
-    try:
-        if vec_normalize is not None:
-            vec_normalize.training = False
-        evaluate_policy(
-            model,
-            env,
-            n_eval_episodes=n_eval_episodes,
-            deterministic=deterministic,
-            callback=recorder,
-            return_episode_rewards=True,
-            warn=False,
-        )
-    finally:
-        if vec_normalize is not None:
-            vec_normalize.training = was_training  # type: ignore[assignment]
-    summary = recorder.summary()
-    assert summary is not None  # costs are required here
-    return summary
+    stats = run_evaluation(model, env, int(n_eval_episodes), deterministic).stats
+    assert stats is not None  # costs are required here
+    return stats
 
 
 def _is_monitor_wrapped(env: gym.Env) -> bool:
@@ -194,8 +366,8 @@ def _is_monitor_wrapped(env: gym.Env) -> bool:
 class CostEvalCallback(EvalCallback):
     """
     SB3's :class:`~stable_baselines3.common.callbacks.EvalCallback` that also measures the cost of each
-    evaluation episode (``info["cost"]``, through ``evaluate_policy``'s per-step callback, as
-    :func:`evaluate_with_cost`). Everything EvalCallback does stays (``evaluations.npz``, best model,
+    evaluation episode (``info["cost"]``), with the episodes run by :func:`run_evaluation` as
+    :func:`evaluate_with_cost` runs them. Everything EvalCallback does stays (``evaluations.npz``, best model,
     ``eval/mean_reward``, callbacks on a new best and after each evaluation). Per evaluation it adds:
 
     - ``last_cost_stats``: the :func:`~sb3_grcpo.common.costs.summarize_episodes` statistics of its
@@ -243,7 +415,6 @@ class CostEvalCallback(EvalCallback):
         self.rows: list[dict[str, float]] = []
         self.evaluations_costs: list[list[float]] = []
         self.evaluations_violating_steps: list[list[int]] = []
-        self._recorder: _CostRecorder | None = None
         self._next_eval = 0
 
     def _cost_required(self) -> bool:
@@ -252,58 +423,95 @@ class CostEvalCallback(EvalCallback):
         # a model that trains on costs (PCPO, GRPCPO: their rollout buffer carries them) must be evaluated on them
         return isinstance(getattr(self.model, "rollout_buffer", None), CostRolloutBuffer)
 
-    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
-        # SB3 has no public hook into the episodes of EvalCallback's evaluation: this private method is the
-        # per-step callback EvalCallback hands evaluate_policy, so the costs are read there (extended, not
-        # replaced). Pinned by tests/test_evaluation.py::test_the_eval_callback_records_each_evaluations_costs...
-        super()._log_success_callback(locals_, globals_)
-        recorder = self._recorder
-        assert recorder is not None
-        n_before = len(recorder.episodes)
-        recorder(locals_, globals_)
-        if len(recorder.episodes) == self.n_eval_episodes > n_before and recorder.has_costs:
-            # the last episode of this evaluation: record before EvalCallback dumps the logger
-            self.last_cost_stats = recorder.summary()
-            assert self.last_cost_stats is not None
-            self.logger.record("eval/mean_ep_cost", self.last_cost_stats["mean_cost"])
-            self.logger.record("eval/violation_rate", self.last_cost_stats["violation_rate"])
-            self.logger.record("eval/step_violation_rate", self.last_cost_stats["step_violation_rate"])
-            self.logger.record("eval/mean_cost_rate", self.last_cost_stats["mean_cost_rate"])
-
     def evaluate(self) -> bool:
         """
-        Run one evaluation now (EvalCallback's: its ``_on_step`` evaluates when ``n_calls % eval_freq == 0``,
-        so ``eval_freq`` is 1 meanwhile), with costs.
+        Run one evaluation now, with costs: :func:`run_evaluation` (side by side on :func:`make_eval_env`'s
+        env), then what EvalCallback's ``_on_step`` does with an evaluation (``evaluations.npz``, the log keys
+        and the dump, the best model, ``callback_on_new_best``, ``callback_after_eval``), in its order.
 
         :return: whether training should continue (EvalCallback's answer)
         """
-        self._recorder = _CostRecorder(self.eval_env, required=self._cost_required())
-        self.last_cost_stats = None
-        # EvalCallback has no public "evaluate now": its _on_step evaluates when n_calls % eval_freq == 0, which
-        # eval_freq = 1 makes true (restored below; pinned by the same test as _log_success_callback).
-        eval_freq, self.eval_freq = self.eval_freq, 1
-        try:
-            continue_training = super()._on_step()
-        finally:
-            self.eval_freq = eval_freq
-        stats = self.last_cost_stats
+        if self.model.get_vec_normalize_env() is not None:
+            try:
+                sync_envs_normalization(self.training_env, self.eval_env)
+            except AttributeError as error:
+                raise AssertionError(
+                    "Training and eval env are not wrapped the same way: wrap the eval env in the same VecEnv "
+                    "wrappers (e.g. VecNormalize) as the training env."
+                ) from error
+        run = run_evaluation(
+            self.model, self.eval_env, self.n_eval_episodes, self.deterministic, require_cost=self._cost_required()
+        )
+        stats = self.last_cost_stats = run.stats
+        self._is_success_buffer = list(run.successes)
+        episode_rewards = [float(e.reward) for e in run.episodes]  # type: ignore[arg-type]
+        episode_lengths = [int(e.length) for e in run.episodes]
         if stats is not None:
             self.rows.append({"timesteps": int(self.num_timesteps), **{k: v for k, v in stats.items() if np.isscalar(v)}})
-            if self.log_path is not None:
+        if self.log_path is not None:
+            self.evaluations_timesteps.append(self.num_timesteps)
+            self.evaluations_results.append(episode_rewards)  # type: ignore[arg-type]
+            self.evaluations_length.append(episode_lengths)
+            extra: dict[str, Any] = {}
+            if self._is_success_buffer:
+                self.evaluations_successes.append(self._is_success_buffer)
+                extra["successes"] = self.evaluations_successes
+            if stats is not None:
                 self.evaluations_costs.append(stats["episode_costs"])
-                self.evaluations_violating_steps.append([e.violating_steps for e in self._recorder.episodes])
-                extra = {"successes": self.evaluations_successes} if self.evaluations_successes else {}
-                np.savez(
-                    self.log_path,
-                    timesteps=self.evaluations_timesteps,
-                    results=self.evaluations_results,
-                    ep_lengths=self.evaluations_length,
-                    costs=self.evaluations_costs,
-                    violating_steps=self.evaluations_violating_steps,
-                    **extra,  # type: ignore[arg-type]
-                )
+                self.evaluations_violating_steps.append([e.violating_steps for e in run.episodes])
+                extra.update(costs=self.evaluations_costs, violating_steps=self.evaluations_violating_steps)
+            np.savez(
+                self.log_path,
+                timesteps=self.evaluations_timesteps,
+                results=self.evaluations_results,
+                ep_lengths=self.evaluations_length,
+                **extra,
+            )
+
+        mean_reward, std_reward = float(np.mean(episode_rewards)), float(np.std(episode_rewards))
+        mean_length, std_length = float(np.mean(episode_lengths)), float(np.std(episode_lengths))
+        self.last_mean_reward = mean_reward
+        if self.verbose >= 1:
+            print(f"Eval num_timesteps={self.num_timesteps}, episode_reward={mean_reward:.2f} +/- {std_reward:.2f}")
+            print(f"Episode length: {mean_length:.2f} +/- {std_length:.2f}")
+        self.logger.record("eval/mean_reward", mean_reward)
+        self.logger.record("eval/mean_ep_length", mean_length)
+        if stats is not None:
+            self.logger.record("eval/mean_ep_cost", stats["mean_cost"])
+            self.logger.record("eval/violation_rate", stats["violation_rate"])
+            self.logger.record("eval/step_violation_rate", stats["step_violation_rate"])
+            self.logger.record("eval/mean_cost_rate", stats["mean_cost_rate"])
+        if self._is_success_buffer:
+            success_rate = float(np.mean(self._is_success_buffer))
+            if self.verbose >= 1:
+                print(f"Success rate: {100 * success_rate:.2f}%")
+            self.logger.record("eval/success_rate", success_rate)
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(self.num_timesteps)
+
+        continue_training = True
+        if mean_reward > self.best_mean_reward:
+            if self.verbose >= 1:
+                print("New best mean reward!")
+            if self.best_model_save_path is not None:
+                self.model.save(os.path.join(self.best_model_save_path, "best_model"))
+            self.best_mean_reward = mean_reward
+            if self.callback_on_new_best is not None:
+                continue_training = self.callback_on_new_best.on_step()
+        if self.callback is not None:
+            continue_training = continue_training and self._on_event()
         self._on_cost_evaluation(stats)
         return continue_training
+
+    def _init_callback(self) -> None:
+        if isinstance(self.eval_env, EvaluationVecEnv) and isinstance(self.training_env, DummyVecEnv):
+            # EvalCallback warns unless the training env is an instance of the eval env's type: a DummyVecEnv
+            # is not one of its subclass EvaluationVecEnv, though the two wrap their envs alike
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+                super()._init_callback()
+        else:
+            super()._init_callback()
 
     def _on_cost_evaluation(self, cost_stats: dict[str, Any] | None) -> None:
         """Called after each evaluation with its cost statistics (None without costs); for subclasses."""

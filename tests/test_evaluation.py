@@ -162,3 +162,46 @@ def test_the_eval_callback_records_each_evaluations_costs_through_sb3s_hooks(tmp
     saved = np.load(tmp_path / "evaluations.npz")
     assert saved["costs"].shape == (n_evaluations, 4) and saved["violating_steps"].sum(axis=1).tolist() == [7] * n_evaluations
     assert callback.last_cost_stats["step_violation_rate"] == pytest.approx(7 / 14)
+
+
+def test_side_by_side_envs_run_a_single_envs_episodes_from_its_initial_states():
+    """make_eval_env's envs run the episodes a single seeded env runs (SB3's evaluate_policy), in its order, over
+    successive evaluations on one env. A constant policy makes each episode a function of its initial state alone,
+    so equal per-episode returns mean equal initial states."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_grcpo.evaluation import EvaluationVecEnv, make_eval_env
+
+    policy = ConstantActionPolicy(np.full(3, 0.5))
+    single = make_vec_env("HopperShortLeg-v4", n_envs=1, seed=7)  # a plain DummyVecEnv: evaluate_policy
+    side_by_side = make_eval_env("HopperShortLeg-v4", seed=7, n_envs=4)
+    assert isinstance(side_by_side, EvaluationVecEnv) and side_by_side.num_envs == 4
+    for n_episodes in (6, 3):
+        expected = evaluate_with_cost(policy, single, n_eval_episodes=n_episodes)
+        got = evaluate_with_cost(policy, side_by_side, n_eval_episodes=n_episodes)
+        assert len(set(expected["episode_rewards"])) == n_episodes  # the initial states tell the episodes apart
+        assert got == expected
+
+
+def test_one_side_by_side_env_reproduces_evaluate_policy_bit_for_bit_with_a_network():
+    """With one env the batched forward pass is a single-row one: a policy network's episodes, deterministic
+    and sampled (same torch seed), are evaluate_policy's exactly, with a frozen VecNormalize in between."""
+    import torch as th
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_grcpo import PCPO
+    from sb3_grcpo.evaluation import make_eval_env
+
+    train_env = VecNormalize(make_vec_env("HopperShortLeg-v4", n_envs=1, seed=0))
+    model = PCPO("MlpPolicy", train_env, n_steps=64, batch_size=64, seed=0, policy_kwargs={"net_arch": [8]})
+    train_env.reset()
+    for _ in range(20):  # statistics that are not the identity
+        train_env.step(np.zeros((1, 3)))
+    single = VecNormalize(make_vec_env("HopperShortLeg-v4", n_envs=1, seed=3), training=False)
+    single.obs_rms = train_env.obs_rms.copy()
+    ours = make_eval_env("HopperShortLeg-v4", seed=3, normalization=train_env, n_envs=1)
+    for deterministic in (True, False):
+        th.manual_seed(1)
+        expected = evaluate_with_cost(model, single, n_eval_episodes=3, deterministic=deterministic)
+        th.manual_seed(1)
+        assert evaluate_with_cost(model, ours, n_eval_episodes=3, deterministic=deterministic) == expected
