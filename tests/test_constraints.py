@@ -94,3 +94,26 @@ def test_gaussian_map_of_the_no_network_ablation():
     h = 1e-4
     numeric = (risk_map.risk_percentile(45.0 + h) - risk_map.risk_percentile(45.0 - h)) / (2 * h)
     assert risk_map.risk_gradient(45.0) == pytest.approx(numeric, rel=1e-6)
+
+
+@pytest.mark.parametrize("linearization", ["quantile", "chain"])
+def test_a_limit_never_falls_below_the_lowest_reference_cost(linearization):
+    """A reference that never incurs cost (all values 0, spread over one resolution step around it) puts a cost-free
+    policy at the median, so delta_t = 0.2 stands for a negative cost. With the floor at the lowest reference cost
+    (0) a cost-free policy meets the limit and any cost violates it; without it, nothing can meet it."""
+    resolution = 1.0 / 2048
+    values = np.random.default_rng(0).uniform(-resolution / 2, resolution / 2, 200)  # the dithered zeros
+    network = GeneralizedRiskNetwork()
+    with pytest.warns(RuntimeWarning, match="nearly"):
+        fit_risk_network(network, values, leg_scale=1.0, min_sigma=resolution)
+    kwargs = dict(delta_target=0.2, delta_min=0.05, delta_max=0.5, linearization=linearization)
+    floored = GeneralizedRiskConstraint(network, min_cost_limit=0.0, **kwargs)
+    unfloored = GeneralizedRiskConstraint(network, **kwargs)
+    assert network.cost_quantile(0.2) < 0.0 and network.risk_percentile(0.0) == pytest.approx(0.5, abs=0.1)
+    assert floored.linearize(0.0, per_step_scale=1.0).b <= 1e-9  # a cost-free policy meets it
+    assert floored.log_values()["train/risk_cost_limit"] == 0.0 and floored.log_values()["train/risk_limit_floored"] == 1.0
+    assert floored.linearize(2 * resolution, per_step_scale=1.0).b > 0  # two tilted steps per rollout violate it
+    assert unfloored.linearize(0.0, per_step_scale=1.0).b > 0  # the earlier form: even a cost-free policy violates
+    # a limit above the floor is left as it is
+    above = GeneralizedRiskConstraint(network, min_cost_limit=-1.0, **kwargs)
+    assert above.linearize(0.0, 1.0).b == pytest.approx(unfloored.linearize(0.0, 1.0).b)

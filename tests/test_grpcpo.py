@@ -110,6 +110,9 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     assert loaded.constraint.delta_t == pytest.approx(model.constraint.delta_t)
     assert loaded.mu_ref == model.mu_ref and loaded.sigma_ref == model.sigma_ref
     np.testing.assert_array_equal(loaded.reference_costs, model.reference_costs)
+    # the limit's floor: the lowest reference episode's cost (rate), saved with the model and given to its constraint
+    assert model.lowest_reference_cost is not None and model.lowest_reference_cost >= 0.0
+    assert loaded.lowest_reference_cost == model.lowest_reference_cost == loaded.constraint.min_cost_limit
     for costs in (10.0, 40.0, 90.0):
         assert loaded.risk_network.risk_percentile(costs) == pytest.approx(model.risk_network.risk_percentile(costs))
     png = loaded.plot_risk_map(tmp_path / "risk_map.png")

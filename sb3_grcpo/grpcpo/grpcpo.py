@@ -82,6 +82,10 @@ class GRPCPO(PCPO, ReferenceLearner):
         (default: the cost Phase 2 reads once per update, measured on resampled episodes shaped as one rollout,
         so the unchanged source scores the median percentile and sigma_ref is floored at one cost unit per
         rollout) or "episode" (each episode's own cost or cost rate, the paper's form)
+    :param risk_limit_floor: never put the limit below the lowest cost of a reference episode (the best the
+        source did on this body; 0 for a source that never incurs cost there), so a policy as safe as the source's
+        best episode always meets it. False: the earlier form, where a delta_t below the percentile of that cost
+        asks for a cost no policy can have (a source that never tilts scores the median, 0.5, of its own reference)
     :param leg_scale: the morphology descriptor m (default: the env's ``leg_scale`` attribute)
     :param risk_fit_max_error: stop fitting h_psi once its max error against the labels is below this
     :param kwargs: everything else goes to :class:`~sb3_grcpo.pcpo.pcpo.PCPO` (``cost_limit`` is unused)
@@ -110,6 +114,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         leg_scale: float | None = None,
         risk_fit_max_error: float = 0.05,
         reference_estimator: str = REFERENCE_ESTIMATORS[0],
+        risk_limit_floor: bool = True,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
@@ -136,12 +141,14 @@ class GRPCPO(PCPO, ReferenceLearner):
         if reference_estimator not in REFERENCE_ESTIMATORS:
             raise ValueError(f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}.")
         self.reference_estimator = reference_estimator
+        self.risk_limit_floor = bool(risk_limit_floor)
         # Phase-1 outcome (saved with the model).
         self.phase1_done = False
         self.mu_ref = float("nan")
         self.sigma_ref = float("nan")
         self.reference_costs: np.ndarray | None = None
         self.reference_lengths: np.ndarray | None = None
+        self.lowest_reference_cost: float | None = None
         self._reference_policy: BasePolicy | None = None
 
         super().__init__(
@@ -175,6 +182,7 @@ class GRPCPO(PCPO, ReferenceLearner):
             delta_max=self.delta_max,
             linearization=self.risk_linearization,
             adaptive=self.adaptive_threshold,
+            min_cost_limit=self.lowest_reference_cost if self.risk_limit_floor else None,
         )
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -205,6 +213,7 @@ class GRPCPO(PCPO, ReferenceLearner):
             )
         self.reference_costs = np.asarray(result.reference_values, dtype=np.float64)
         self.reference_lengths = np.asarray(result.rollouts.episode_lengths, dtype=np.int64)
+        self.lowest_reference_cost = float(np.min(result.rollouts.measure_values(self.cost_measure)))
         self.phase1_done = True
         self.constraint = self._build_constraint()
         self._constraint_state = self.constraint.state()

@@ -124,6 +124,9 @@ class GeneralizedRiskConstraint(CostConstraint):
     :param linearization: "quantile" or "chain"
     :param adaptive: adapt delta_t by eq. 15 (False: delta_t = delta_target throughout)
     :param min_slope: below this ``dp_hat/dC~`` the chain form counts h_psi as flat
+    :param min_cost_limit: the lowest limit, in the measure's units (GRPCPO: the lowest cost of a reference
+        episode): where delta_t's quantile falls below it, the quantile form takes it as ``d_t`` and the chain form
+        compares p_hat with its percentile instead of delta_t. None: no floor
     """
 
     def __init__(
@@ -136,6 +139,7 @@ class GeneralizedRiskConstraint(CostConstraint):
         linearization: str = "quantile",
         adaptive: bool = True,
         min_slope: float = 1e-3,
+        min_cost_limit: float | None = None,
     ):
         if linearization not in RISK_LINEARIZATIONS:
             raise ValueError(
@@ -151,6 +155,7 @@ class GeneralizedRiskConstraint(CostConstraint):
         self.linearization = linearization
         self.adaptive = adaptive
         self.min_slope = min_slope
+        self.min_cost_limit = min_cost_limit
         self.delta_t = delta_target
         self.n_recoveries = 0
         self._last: dict[str, float] = {}
@@ -158,17 +163,23 @@ class GeneralizedRiskConstraint(CostConstraint):
     def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
         risk_percentile = self.risk_map.risk_percentile(measured_cost)
         risk_cost_limit = self.risk_map.cost_quantile(self.delta_t)
+        threshold = self.delta_t
+        floored = self.min_cost_limit is not None and risk_cost_limit < self.min_cost_limit
+        if floored:
+            risk_cost_limit = float(self.min_cost_limit)  # type: ignore[arg-type]
+            threshold = max(threshold, self.risk_map.risk_percentile(risk_cost_limit))
         self._last = {
             "train/risk_percentile": risk_percentile,
             "train/risk_threshold": self.delta_t,
             "train/risk_cost_limit": risk_cost_limit,
+            **({"train/risk_limit_floored": float(floored)} if self.min_cost_limit is not None else {}),
         }
         if self.linearization == "quantile":
             return Linearization(
                 b=per_step_violation(measured_cost, risk_cost_limit, per_step_scale), cost_limit=risk_cost_limit
             )
         slope = self.risk_map.risk_gradient(measured_cost)  # dp_hat / dJ_c
-        b = risk_percentile - self.delta_t
+        b = risk_percentile - threshold
         sigma = getattr(self.risk_map, "sigma_ref", 1.0)
         flat = slope * float(sigma) < self.min_slope
         self._last["train/risk_slope"] = slope
