@@ -32,6 +32,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     VecEnv,
+    VecEnvWrapper,
     VecNormalize,
     sync_envs_normalization,
     unwrap_vec_wrapper,
@@ -232,7 +233,8 @@ def run_evaluation(
     batched ``predict`` per step for all running sub-envs, each from the initial state a single env would
     draw for it; a sub-env that finishes takes the next episode, and no step is spent on an episode that is
     not counted. The observations go through the VecNormalize's frozen statistics, the rewards are the raw
-    ones (Monitor's). On any other VecEnv: SB3's ``evaluate_policy``, the costs read by its per-step callback.
+    ones (Monitor's). On any other VecEnv, or one with a VecEnvWrapper other than a single VecNormalize: SB3's
+    ``evaluate_policy``, the costs read by its per-step callback.
 
     The episodes and their initial states are those of ``evaluate_policy`` on one env. The trajectories
     agree with it up to floating point: a batched forward pass can differ from a single-row one in the last
@@ -246,13 +248,13 @@ def run_evaluation(
     :return: the episodes and their statistics
     """
     vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
-    side_by_side = env if isinstance(env, EvaluationVecEnv) else unwrap_vec_wrapper(env, EvaluationVecEnv)
+    side_by_side = _base_vec_env(env)
     recorder = _CostRecorder(env, required=require_cost)
     was_training = vec_normalize.training if vec_normalize is not None else None
     try:
         if vec_normalize is not None:
             vec_normalize.training = False
-        if isinstance(side_by_side, EvaluationVecEnv):
+        if isinstance(side_by_side, EvaluationVecEnv) and _only_observation_wrappers(env):
             _run_side_by_side(model, side_by_side, vec_normalize, n_eval_episodes, deterministic, recorder)
         else:
             evaluate_policy(
@@ -268,6 +270,25 @@ def run_evaluation(
         if vec_normalize is not None:
             vec_normalize.training = was_training  # type: ignore[assignment]
     return EvaluationRun(recorder.episodes, recorder.summary(), recorder.successes)
+
+
+def _base_vec_env(env: VecEnv) -> VecEnv:
+    """The VecEnv under all VecEnvWrappers (SB3's ``unwrap_vec_wrapper`` looks at the wrappers only)."""
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    return env
+
+
+def _only_observation_wrappers(env: VecEnv) -> bool:
+    """Whether the base env's only VecEnvWrapper is (at most) one VecNormalize, whose observation statistics the
+    side-by-side loop applies itself; another wrapper (e.g. a frame stack) needs the VecEnv's own stepping."""
+    n_normalizers = 0
+    while isinstance(env, VecEnvWrapper):
+        if not isinstance(env, VecNormalize):
+            return False
+        n_normalizers += 1
+        env = env.venv
+    return n_normalizers <= 1
 
 
 def _run_side_by_side(

@@ -170,26 +170,32 @@ def test_side_by_side_envs_run_a_single_envs_episodes_from_its_initial_states():
     so equal per-episode returns mean equal initial states."""
     from stable_baselines3.common.env_util import make_vec_env
 
+    from sb3_grcpo import evaluation
     from sb3_grcpo.evaluation import EvaluationVecEnv, make_eval_env
 
     policy = ConstantActionPolicy(np.full(3, 0.5))
     single = make_vec_env("HopperShortLeg-v4", n_envs=1, seed=7)  # a plain DummyVecEnv: evaluate_policy
     side_by_side = make_eval_env("HopperShortLeg-v4", seed=7, n_envs=4)
     assert isinstance(side_by_side, EvaluationVecEnv) and side_by_side.num_envs == 4
+    sequential = evaluation.evaluate_policy
     for n_episodes in (6, 3):
         expected = evaluate_with_cost(policy, single, n_eval_episodes=n_episodes)
-        got = evaluate_with_cost(policy, side_by_side, n_eval_episodes=n_episodes)
+        evaluation.evaluate_policy = None  # the side-by-side path must not need it
+        try:
+            got = evaluate_with_cost(policy, side_by_side, n_eval_episodes=n_episodes)
+        finally:
+            evaluation.evaluate_policy = sequential
         assert len(set(expected["episode_rewards"])) == n_episodes  # the initial states tell the episodes apart
         assert got == expected
 
 
-def test_one_side_by_side_env_reproduces_evaluate_policy_bit_for_bit_with_a_network():
+def test_one_side_by_side_env_reproduces_evaluate_policy_bit_for_bit_with_a_network(monkeypatch):
     """With one env the batched forward pass is a single-row one: a policy network's episodes, deterministic
     and sampled (same torch seed), are evaluate_policy's exactly, with a frozen VecNormalize in between."""
     import torch as th
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_grcpo import PCPO
+    from sb3_grcpo import PCPO, evaluation
     from sb3_grcpo.evaluation import make_eval_env
 
     train_env = VecNormalize(make_vec_env("HopperShortLeg-v4", n_envs=1, seed=0))
@@ -200,8 +206,15 @@ def test_one_side_by_side_env_reproduces_evaluate_policy_bit_for_bit_with_a_netw
     single = VecNormalize(make_vec_env("HopperShortLeg-v4", n_envs=1, seed=3), training=False)
     single.obs_rms = train_env.obs_rms.copy()
     ours = make_eval_env("HopperShortLeg-v4", seed=3, normalization=train_env, n_envs=1)
+    results = {}
     for deterministic in (True, False):
         th.manual_seed(1)
-        expected = evaluate_with_cost(model, single, n_eval_episodes=3, deterministic=deterministic)
+        results[deterministic] = evaluate_with_cost(model, single, n_eval_episodes=3, deterministic=deterministic)
+
+    def not_this_path(*args, **kwargs):
+        raise AssertionError("make_eval_env's env (with its VecNormalize) must run side by side, not evaluate_policy")
+
+    monkeypatch.setattr(evaluation, "evaluate_policy", not_this_path)
+    for deterministic in (True, False):
         th.manual_seed(1)
-        assert evaluate_with_cost(model, ours, n_eval_episodes=3, deterministic=deterministic) == expected
+        assert evaluate_with_cost(model, ours, n_eval_episodes=3, deterministic=deterministic) == results[deterministic]
