@@ -194,6 +194,7 @@ def test_env_without_cost_is_refused_before_training(tmp_path):
         (dict(alpha=-0.1), "alpha"),
         (dict(n_reference_episodes=1), "n_reference_episodes"),
         (dict(risk_linearization="taylor"), "risk_linearization"),
+        (dict(risk_limit_floor="false"), "risk_limit_floor must be True or False"),  # a string would read as True
     ],
 )
 def test_bad_hyperparameters_are_refused(kwargs, message):

@@ -141,6 +141,8 @@ class GRPCPO(PCPO, ReferenceLearner):
         if reference_estimator not in REFERENCE_ESTIMATORS:
             raise ValueError(f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}.")
         self.reference_estimator = reference_estimator
+        if not isinstance(risk_limit_floor, (bool, np.bool_)):
+            raise ValueError(f"risk_limit_floor must be True or False, got {risk_limit_floor!r}.")
         self.risk_limit_floor = bool(risk_limit_floor)
         # Phase-1 outcome (saved with the model).
         self.phase1_done = False
