@@ -40,6 +40,7 @@ from stable_baselines3.common.vec_env import (
 
 from sb3_grcpo.common.buffers import CostRolloutBuffer
 from sb3_grcpo.common.costs import CostEpisode, EpisodeCostTracker, read_cost, summarize_episodes
+from sb3_grcpo.common.policies import batch_predictor
 
 __all__ = [
     "EVAL_ENVS",
@@ -233,8 +234,9 @@ def run_evaluation(
     batched ``predict`` per step for all running sub-envs, each from the initial state a single env would
     draw for it; a sub-env that finishes takes the next episode, and no step is spent on an episode that is
     not counted. The observations go through the VecNormalize's frozen statistics, the rewards are the raw
-    ones (Monitor's). On any other VecEnv, or one with a VecEnvWrapper other than a single VecNormalize: SB3's
-    ``evaluate_policy``, the costs read by its per-step callback.
+    ones (Monitor's). On any other VecEnv, one with a VecEnvWrapper other than a single VecNormalize, or for an SB3
+    model with a ``predict`` of its own (e.g. a recurrent one): SB3's ``evaluate_policy``, the costs read by its
+    per-step callback.
 
     The episodes and their initial states are those of ``evaluate_policy`` on one env. The trajectories
     agree with it up to floating point: a batched forward pass can differ from a single-row one in the last
@@ -254,8 +256,9 @@ def run_evaluation(
     try:
         if vec_normalize is not None:
             vec_normalize.training = False
-        if isinstance(side_by_side, EvaluationVecEnv) and _only_observation_wrappers(env):
-            _run_side_by_side(model, side_by_side, vec_normalize, n_eval_episodes, deterministic, recorder)
+        predict = batch_predictor(model) if isinstance(side_by_side, EvaluationVecEnv) else None
+        if predict is not None and _only_observation_wrappers(env):
+            _run_side_by_side(predict, side_by_side, vec_normalize, n_eval_episodes, deterministic, recorder)
         else:
             evaluate_policy(
                 model,
@@ -292,14 +295,15 @@ def _only_observation_wrappers(env: VecEnv) -> bool:
 
 
 def _run_side_by_side(
-    model: Any,
+    predict: Callable[[np.ndarray, bool], np.ndarray],
     venv: EvaluationVecEnv,
     vec_normalize: VecNormalize | None,
     n_episodes: int,
     deterministic: bool,
     recorder: _CostRecorder,
 ) -> None:
-    """:func:`run_evaluation` on an :class:`EvaluationVecEnv`; leaves the episodes in ``recorder``, in order."""
+    """:func:`run_evaluation` on an :class:`EvaluationVecEnv`, with the model's batch predictor
+    (:func:`~sb3_grcpo.common.policies.batch_predictor`); leaves the episodes in ``recorder``, in order."""
     starts = venv.draw_episode_starts(n_episodes)
     envs = venv.envs
     observations = np.zeros((len(envs), *venv.observation_space.shape), dtype=venv.observation_space.dtype)
@@ -321,7 +325,7 @@ def _run_side_by_side(
         batch = observations[active]
         if vec_normalize is not None:
             batch = vec_normalize.normalize_obs(batch)
-        actions, _ = model.predict(batch, deterministic=deterministic)
+        actions = predict(batch, deterministic)
         for index, action in zip(active, actions, strict=True):
             observation, reward, terminated, truncated, info = envs[index].step(action)
             observations[index] = observation

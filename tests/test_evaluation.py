@@ -218,3 +218,34 @@ def test_one_side_by_side_env_reproduces_evaluate_policy_bit_for_bit_with_a_netw
     for deterministic in (True, False):
         th.manual_seed(1)
         assert evaluate_with_cost(model, ours, n_eval_episodes=3, deterministic=deterministic) == results[deterministic]
+
+
+def test_the_batch_predictor_is_predict_bit_for_bit():
+    """batch_predictor skips SB3's per-call set_training_mode and nothing else: the same actions, deterministic and
+    sampled (from the same torch seed), for an algorithm and for its policy; a predict of one's own is called as it
+    is, and an SB3 model that overrides predict (e.g. a recurrent one) is left to its caller."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_grcpo import PCPO
+    from sb3_grcpo.common.policies import batch_predictor
+
+    observations = np.random.default_rng(0).normal(size=(7, 11))
+    for cls in (PPO, PCPO):
+        model = cls("MlpPolicy", make_vec_env("HopperShortLeg-v4", n_envs=1, seed=0), n_steps=64, batch_size=64, seed=0)
+        for owner in (model, model.policy):
+            predict = batch_predictor(owner)
+            for deterministic in (True, False):
+                th.manual_seed(3)
+                expected = owner.predict(observations, deterministic=deterministic)[0]
+                th.manual_seed(3)
+                np.testing.assert_array_equal(predict(observations, deterministic), expected)
+    constant = ConstantModel()
+    assert batch_predictor(constant)(observations, True).shape == (7, 1)
+
+    class OwnPredict(PPO):
+        def predict(self, *args, **kwargs):
+            return super().predict(*args, **kwargs)
+
+    assert batch_predictor(OwnPredict("MlpPolicy", "HopperShortLeg-v4", n_steps=64, batch_size=64)) is None

@@ -1,12 +1,16 @@
 """Actor-critic policies with a second critic for the cost, V_C, beside the reward critic V."""
 
 import math
+from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import DiagGaussianDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
@@ -98,3 +102,42 @@ class CostActorCriticPolicy(ActorCriticPolicy):
 
 
 MlpPolicy = CostActorCriticPolicy
+
+
+def batch_predictor(model: Any) -> Callable[[np.ndarray, bool], np.ndarray] | None:
+    """
+    ``model.predict``'s actions for a batch of observations, as a function ``(observations, deterministic) ->
+    actions``, for loops that call it at every step (evaluation episodes, Phase 1's reference episodes).
+
+    SB3's ``predict`` puts the policy in evaluation mode at every call, which walks all its modules (measured: 8% of
+    a short GRPCPO cell's time); here that is done once, when the function is made, and each call is the rest of
+    ``BasePolicy.predict``: the same tensors, the same forward pass, the same clipping or unscaling, so the same
+    actions bit for bit (and, sampled, the same draws of torch's generator). An object of one's own with a
+    ``predict`` is called as it is, without a state.
+
+    :param model: an SB3 algorithm, an SB3 policy, or anything with SB3's ``predict``
+    :return: the function (observations batched, ``(n, *obs_shape)``; actions ``(n, *action_shape)``), or None for
+        an SB3 algorithm or policy with a ``predict`` of its own (e.g. a recurrent one, whose state the caller keeps)
+    """
+    if not isinstance(model, (BaseAlgorithm, BasePolicy)):
+        return lambda observations, deterministic: model.predict(observations, deterministic=deterministic)[0]
+    policy = model.policy if isinstance(model, BaseAlgorithm) else model
+    if type(policy).predict is not BasePolicy.predict or (
+        isinstance(model, BaseAlgorithm) and type(model).predict is not BaseAlgorithm.predict
+    ):
+        return None
+    policy.set_training_mode(False)
+    action_space = policy.action_space
+
+    def predict(observations: np.ndarray, deterministic: bool) -> np.ndarray:
+        obs_tensor, _ = policy.obs_to_tensor(observations)
+        with th.no_grad():
+            actions = policy._predict(obs_tensor, deterministic=deterministic)
+        actions = actions.cpu().numpy().reshape((-1, *action_space.shape))  # type: ignore[misc]
+        if isinstance(action_space, spaces.Box):
+            if policy.squash_output:
+                return policy.unscale_action(actions)
+            return np.clip(actions, action_space.low, action_space.high)
+        return actions
+
+    return predict

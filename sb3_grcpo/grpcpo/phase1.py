@@ -31,6 +31,7 @@ from sb3_grcpo.common.costs import (
     episode_cost_rates,
     read_costs,
 )
+from sb3_grcpo.common.policies import batch_predictor
 from sb3_grcpo.grpcpo.risk_constraint import DEFAULT_DELTAS
 from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network
 from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
@@ -332,6 +333,7 @@ def collect_reference_episodes(
     current_observations: list[list[Observation]] = [[] for _ in range(n_envs)]
     tracker = EpisodeCostTracker(n_envs, keep_step_costs=True)
 
+    predict = batch_predictor(policy)  # policy.predict's actions (None: a predict of its own, called with its state)
     with frozen_vec_normalize(env) as vec_normalize:
         observation = env.reset()
         example = _index_observation(observation, 0)
@@ -346,7 +348,12 @@ def collect_reference_episodes(
                     f"Phase 1 finished only {sum(counts)} of {n_episodes} reference episodes in {max_steps} "
                     "vectorised steps: give the env a time limit (gymnasium.wrappers.TimeLimit) or raise max_steps."
                 )
-            actions, state = policy.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+            if predict is not None:
+                actions = predict(observation, deterministic)
+            else:
+                actions, state = policy.predict(
+                    observation, state=state, episode_start=episode_start, deterministic=deterministic
+                )
             new_observation, rewards, dones, infos = env.step(actions)
             raw_rewards = vec_normalize.get_original_reward() if vec_normalize is not None else rewards
             n_steps += 1
