@@ -113,6 +113,8 @@ def test_a_limit_never_falls_below_the_lowest_reference_cost(linearization):
     assert floored.linearize(0.0, per_step_scale=1.0).b <= 1e-9  # a cost-free policy meets it
     assert floored.log_values()["train/risk_cost_limit"] == 0.0 and floored.log_values()["train/risk_limit_floored"] == 1.0
     assert floored.linearize(2 * resolution, per_step_scale=1.0).b > 0  # two tilted steps per rollout violate it
+    assert floored.cost_limit() == floored.cost_limit(0.2) == 0.0 and unfloored.cost_limit(0.2) < 0.0
+    assert floored.cost_limit(0.9) == unfloored.cost_limit(0.9) > 0.0  # a limit above the floor stays
     assert unfloored.linearize(0.0, per_step_scale=1.0).b > 0  # the earlier form: even a cost-free policy violates
     # a limit above the floor is left as it is
     above = GeneralizedRiskConstraint(network, min_cost_limit=-1.0, **kwargs)

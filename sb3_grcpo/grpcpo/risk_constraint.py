@@ -160,13 +160,22 @@ class GeneralizedRiskConstraint(CostConstraint):
         self.n_recoveries = 0
         self._last: dict[str, float] = {}
 
+    def cost_limit(self, delta: float | None = None) -> float:
+        """
+        The cost limit a threshold stands for: ``d = mu_ref + sigma_ref * h_psi^-1(delta)``, never below
+        ``min_cost_limit``.
+
+        :param delta: the threshold (default: the current delta_t)
+        """
+        limit = self.risk_map.cost_quantile(self.delta_t if delta is None else delta)
+        return limit if self.min_cost_limit is None else max(limit, float(self.min_cost_limit))
+
     def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
         risk_percentile = self.risk_map.risk_percentile(measured_cost)
-        risk_cost_limit = self.risk_map.cost_quantile(self.delta_t)
+        risk_cost_limit = self.cost_limit()
         threshold = self.delta_t
-        floored = self.min_cost_limit is not None and risk_cost_limit < self.min_cost_limit
+        floored = self.min_cost_limit is not None and self.risk_map.cost_quantile(self.delta_t) < self.min_cost_limit
         if floored:
-            risk_cost_limit = float(self.min_cost_limit)  # type: ignore[arg-type]
             threshold = max(threshold, self.risk_map.risk_percentile(risk_cost_limit))
         self._last = {
             "train/risk_percentile": risk_percentile,
