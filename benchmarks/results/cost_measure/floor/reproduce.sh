@@ -9,6 +9,10 @@
 #   PART=snapshot bash ...reproduce.sh   # snapshot the finished cells (while the run goes on), then report
 #   PART=report bash ...reproduce.sh     # only the report, from the committed cells
 #
+# The four committed cells were trained before result.json reported the floored limits: their "grpcpo" block was
+# rewritten from their saved models with sb3_grcpo.experiments.results.grpcpo_info (final limit 0 on all four, where
+# they had the unfloored quantile); training, evaluation and progress.csv are as run, and a rerun writes it so itself.
+#
 # RESULTS (default runs/cost_measure_floor), SEEDS (default 0), OUT (default this folder). The protocol is the
 # cost-measure study's: 150k steps per cell, an evaluation every 10k steps x 5 episodes, 50 final episodes
 # (deterministic and stochastic), the committed 400k-step PPO sources.
