@@ -240,7 +240,8 @@ def run_evaluation(
 
     The episodes and their initial states are those of ``evaluate_policy`` on one env. The trajectories
     agree with it up to floating point: a batched forward pass can differ from a single-row one in the last
-    bits, and a MuJoCo episode can amplify that (a deterministic Hopper episode's return moved by about 0.1).
+    bits, and a MuJoCo episode can amplify that (three deterministic Hopper episodes of a trained policy: returns
+    0.07, 2.2 and 25 apart).
 
     :param model: anything with SB3's ``predict``
     :param env: the evaluation VecEnv
