@@ -251,14 +251,14 @@ def run_evaluation(
     :return: the episodes and their statistics
     """
     vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
-    side_by_side = _base_vec_env(env)
+    side_by_side = _side_by_side_env(env)
     recorder = _CostRecorder(env, required=require_cost)
     was_training = vec_normalize.training if vec_normalize is not None else None
     try:
         if vec_normalize is not None:
             vec_normalize.training = False
-        predict = batch_predictor(model) if isinstance(side_by_side, EvaluationVecEnv) else None
-        if predict is not None and _only_observation_wrappers(env):
+        predict = batch_predictor(model) if side_by_side is not None else None
+        if side_by_side is not None and predict is not None:
             _run_side_by_side(predict, side_by_side, vec_normalize, n_eval_episodes, deterministic, recorder)
         else:
             evaluate_policy(
@@ -276,23 +276,17 @@ def run_evaluation(
     return EvaluationRun(recorder.episodes, recorder.summary(), recorder.successes)
 
 
-def _base_vec_env(env: VecEnv) -> VecEnv:
-    """The VecEnv under all VecEnvWrappers (SB3's ``unwrap_vec_wrapper`` looks at the wrappers only)."""
-    while isinstance(env, VecEnvWrapper):
-        env = env.venv
-    return env
-
-
-def _only_observation_wrappers(env: VecEnv) -> bool:
-    """Whether the base env's only VecEnvWrapper is (at most) one VecNormalize, whose observation statistics the
-    side-by-side loop applies itself; another wrapper (e.g. a frame stack) needs the VecEnv's own stepping."""
+def _side_by_side_env(env: VecEnv) -> EvaluationVecEnv | None:
+    """The :class:`EvaluationVecEnv` under ``env`` when its only VecEnvWrapper is (at most) one VecNormalize, whose
+    observation statistics the side-by-side loop applies itself; else None (another wrapper, e.g. a frame stack,
+    needs the VecEnv's own stepping). SB3's ``unwrap_vec_wrapper`` looks at the wrappers only, not at the base."""
     n_normalizers = 0
     while isinstance(env, VecEnvWrapper):
         if not isinstance(env, VecNormalize):
-            return False
+            return None
         n_normalizers += 1
         env = env.venv
-    return n_normalizers <= 1
+    return env if isinstance(env, EvaluationVecEnv) and n_normalizers <= 1 else None
 
 
 def _run_side_by_side(

@@ -167,14 +167,17 @@ class GeneralizedRiskConstraint(CostConstraint):
 
         :param delta: the threshold (default: the current delta_t)
         """
-        limit = self.risk_map.cost_quantile(self.delta_t if delta is None else delta)
-        return limit if self.min_cost_limit is None else max(limit, float(self.min_cost_limit))
+        return self._floored(self.risk_map.cost_quantile(self.delta_t if delta is None else delta))
+
+    def _floored(self, quantile: float) -> float:
+        return quantile if self.min_cost_limit is None else max(quantile, float(self.min_cost_limit))
 
     def linearize(self, measured_cost: float, per_step_scale: float) -> Linearization:
         risk_percentile = self.risk_map.risk_percentile(measured_cost)
-        risk_cost_limit = self.cost_limit()
+        quantile = self.risk_map.cost_quantile(self.delta_t)
+        risk_cost_limit = self._floored(quantile)
         threshold = self.delta_t
-        floored = self.min_cost_limit is not None and self.risk_map.cost_quantile(self.delta_t) < self.min_cost_limit
+        floored = risk_cost_limit > quantile
         if floored:
             threshold = max(threshold, self.risk_map.risk_percentile(risk_cost_limit))
         self._last = {
