@@ -341,19 +341,28 @@ def shared_noise_model(obs_dim: int, limit: float, **kwargs) -> PCPO:
     )
 
 
-@pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])
-def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_noise(projection_estimate, tmp_path):
+@pytest.mark.parametrize(
+    "form",
+    [
+        {},  # the default: cross-fitted, every violated update projected
+        {"project_every_violation": False},  # the cross-fitted estimates with PCPO's test on them
+        {"projection_estimate": "in_sample"},  # the papers' form
+    ],
+    ids=["default", "cross_fit_test_of_pcpo", "in_sample"],
+)
+def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_noise(form, tmp_path):
     """Known answer: on SharedNoiseEnv the reward step does not change the cost (different action dimensions) but
     the per-sample advantages share an exogenous coin (a costly step is a low-reward step), and the actor has more
     parameters (356) than a rollout has samples (256). The limit is just below the start's exact cost (1.0).
-    Cross-fitted (the default), the violated updates are projected and the exact expected cost falls to the limit;
-    in sample, the shared noise makes a . d look negative, so they are not, and the cost stays."""
+    With the default every violated update is projected and the exact expected cost falls to the limit; with PCPO's
+    test on the cross-fitted estimates most are (its prediction is unbiased) and the cost falls too; in sample, the
+    shared noise makes a . d look negative, so they are not, and the cost stays."""
     from stable_baselines3.common.logger import configure
 
     from sb3_grcpo.envs.toy import expected_shared_noise_cost
 
     limit, obs_dim = 0.9, 8
-    model = shared_noise_model(obs_dim, limit, projection_estimate=projection_estimate)
+    model = shared_noise_model(obs_dim, limit, **form)
     actor = [*model.policy.mlp_extractor.policy_net.parameters(), *model.policy.action_net.parameters()]
     assert sum(p.numel() for p in actor) + 2 > model.n_steps  # (+2: the log std)
     assert expected_shared_noise_cost(model, obs_dim) == pytest.approx(1.0, abs=0.02)
@@ -364,10 +373,11 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
     projected_share = float((violated["train/projection_active"] > 0).mean())
     assert (violated["train/violated_unprojected"] > 0).mean() == pytest.approx(1.0 - projected_share)
     cost = expected_shared_noise_cost(model, obs_dim)
-    if projection_estimate == "cross_fit":
-        assert projected_share >= 0.7 and cost <= limit + 0.01
+    if model.projection_estimate == "cross_fit":
+        assert projected_share >= (1.0 if model.project_every_violation else 0.7) and cost <= limit + 0.01
         assert violated["train/constraint_prediction_in_sample"].median() < -0.1  # what the in-sample test would see
     else:
+        assert not model.project_every_violation
         assert projected_share <= 0.1 and cost > limit + 0.05
 
 
@@ -475,6 +485,23 @@ def test_the_cross_fitted_test_can_size_its_correction_in_sample():
         assert p is not None
     assert estimates["cross_fit_test"].r == pytest.approx(estimates["cross_fit"].r)
     assert estimates["cross_fit"].s is not None and estimates["cross_fit_test"].s is None
+
+
+def test_every_violation_is_projected_by_default_except_in_the_papers_form(tmp_path):
+    """None (the default) is True with the cross-fitted estimates and False in sample; an explicit choice is kept
+    (and saved); a string is refused, as 'False' would read as True."""
+    from sb3_grcpo.common.projection import projects_every_violation
+
+    assert projects_every_violation(None, "cross_fit") and projects_every_violation(None, "cross_fit_test")
+    assert not projects_every_violation(None, "in_sample")
+    assert projects_every_violation(True, "in_sample") and not projects_every_violation(False, "cross_fit")
+    with pytest.raises(TypeError, match="project_every_violation must be True, False or None"):
+        projects_every_violation("False", "cross_fit")
+    assert PCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).project_every_violation is True
+    paper = PCPO("MlpPolicy", make_env(), seed=0, projection_estimate="in_sample", **TOY_KWARGS)
+    assert paper.project_every_violation is False
+    PCPO("MlpPolicy", make_env(), seed=0, project_every_violation=False, **TOY_KWARGS).save(tmp_path / "pcpo")
+    assert PCPO.load(tmp_path / "pcpo").project_every_violation is False  # not the default of the rebuilt model
 
 
 @pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])

@@ -15,6 +15,29 @@ PROJECTIONS = ("kl", "l2")
 PROJECTION_ESTIMATES = ("cross_fit", "in_sample", "cross_fit_test")
 
 
+def projects_every_violation(project_every_violation: bool | None, projection_estimate: str) -> bool:
+    """
+    Whether every violated update (b > 0) is projected, whatever the reward step is predicted to do.
+
+    With the cross-fitted estimates the prediction ``b + a . d`` is unbiased, but where one rollout does not
+    resolve the cost gradient it is mostly noise, and a test on it skips about as many violated updates as that
+    noise crosses -b; so by default they project every violated update. In sample, the default is the papers' test.
+
+    :param project_every_violation: True or False as given; None for the default of ``projection_estimate``
+    :param projection_estimate: one of :data:`PROJECTION_ESTIMATES`
+    :return: True unless asked not to, or for ``projection_estimate="in_sample"`` by default
+    """
+    if project_every_violation is None:
+        return projection_estimate != "in_sample"
+    if not isinstance(project_every_violation, (bool, np.bool_)):
+        raise TypeError(
+            f"project_every_violation must be True, False or None (the default of projection_estimate), got "
+            f"{project_every_violation!r} ({type(project_every_violation).__name__}); a string such as 'False' "
+            "would read as True."
+        )
+    return bool(project_every_violation)
+
+
 def solve_fisher_system(
     hessian_vector_product: Callable[[th.Tensor], th.Tensor], rhs: th.Tensor, max_iter: int = 15
 ) -> th.Tensor:

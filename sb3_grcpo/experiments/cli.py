@@ -10,6 +10,7 @@ Subcommands::
     sb3-grcpo robust     # PCPO across seeds beside the unconstrained TRPO (HopperLongLeg-v4)
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
+    sb3-grcpo adopt      # start a results folder from another's sources (and zero-shot cells), not retrained
 
 The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`). Every
 stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
@@ -38,7 +39,7 @@ from sb3_grcpo.experiments.config import (
     parse_overrides,
 )
 from sb3_grcpo.experiments.grid import run_grid, storage_spec
-from sb3_grcpo.experiments.manifest import check_manifest
+from sb3_grcpo.experiments.manifest import adopt_cells, check_manifest
 from sb3_grcpo.experiments.models import check_cell_budget
 from sb3_grcpo.experiments.run import quiet_warnings, run_cell
 
@@ -168,6 +169,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="also a short clip per body (the source next to GRPCPO) in <out>/clips; needs MUJOCO_GL=egl headless",
     )
+
+    p = sub.add_parser(
+        "adopt",
+        help="start --results-dir from the source and zero-shot cells of another folder, with today's update defaults",
+    )
+    p.add_argument("--from", dest="adopt_from", required=True, metavar="DIR", help="the results folder of the sources")
+    p.add_argument("--results-dir", required=True, help="the new results folder (must not hold a run)")
 
     p = sub.add_parser("pipeline", help="source -> zero-shot -> compare -> report at a small budget")
     _common(
@@ -318,6 +326,13 @@ def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -
     return path
 
 
+def cmd_adopt(args: argparse.Namespace) -> Path:
+    """``sb3-grcpo adopt``: :func:`~sb3_grcpo.experiments.manifest.adopt_cells`."""
+    adopt_cells(Path(args.adopt_from), Path(args.results_dir))
+    print(f"[adopt] {args.results_dir}: the sources of {args.adopt_from}, today's update defaults", flush=True)
+    return Path(args.results_dir)
+
+
 def cmd_pipeline(args: argparse.Namespace) -> Path:
     if args.source_budget is None or args.budget is None:
         raise ValueError("pipeline needs --budget and --source-budget.")
@@ -336,6 +351,7 @@ COMMANDS = {
     **{name: cmd_study for name in STUDIES},
     "report": cmd_report,
     "pipeline": cmd_pipeline,
+    "adopt": cmd_adopt,
 }
 
 

@@ -44,6 +44,7 @@ from sb3_grcpo.common.projection import (
     cross_fitted_product,
     pcpo_projection,
     predicted_violation,
+    projects_every_violation,
     quadratic_kl,
     recovery_step,
     solve_fisher_system,
@@ -215,12 +216,13 @@ class PCPO(OnPolicyAlgorithm):
         every published PCPO do (this package's update before the cross-fitted one, bit for bit); "cross_fit_test"
         decides with the cross-fitted products but sizes the correction with the in-sample s (which counts the noise
         of a, so the correction is smaller and its KL stays near the trust region where a is mostly noise)
-    :param project_every_violation: False (default, PCPO's test): a violated constraint (b > 0) is left unprojected
-        when the reward step is predicted to restore it (``b + a . d <= 0``). True: every violated update is
-        projected, and the correction counts a predicted cost increase of the reward step but not a predicted
-        decrease, so it is sized as if the reward step did not lower the cost. Where the cost gradient is not
-        resolved by one rollout, an unbiased prediction is mostly noise, and skips about as many violated
-        updates as its noise crosses -b
+    :param project_every_violation: whether every violated update (b > 0) is projected. None (default): True with
+        the cross-fitted estimates, False with ``projection_estimate="in_sample"`` (so the papers' PCPO stays one
+        argument away). True: every violated update is projected, and the correction counts a predicted cost
+        increase of the reward step but not a predicted decrease, so it is sized as if the reward step did not lower
+        the cost. False (PCPO's test): a violated constraint is left unprojected when the reward step is predicted to
+        restore it (``b + a . d <= 0``); where one rollout does not resolve the cost gradient, even an unbiased
+        prediction is mostly noise, and skips about as many violated updates as its noise crosses -b
     :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
     :param cg_damping: Damping added to the Fisher-vector products
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
@@ -273,7 +275,7 @@ class PCPO(OnPolicyAlgorithm):
         target_kl: float = 0.01,
         max_projection_kl: float | None = None,
         projection_estimate: str = PROJECTION_ESTIMATES[0],
-        project_every_violation: bool = False,
+        project_every_violation: bool | None = None,
         cg_max_steps: int = 15,
         cg_damping: float = 0.1,
         line_search_shrinking_factor: float = 0.8,
@@ -381,7 +383,7 @@ class PCPO(OnPolicyAlgorithm):
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
         self.projection_estimate = projection_estimate
-        self.project_every_violation = project_every_violation
+        self.project_every_violation = projects_every_violation(project_every_violation, projection_estimate)
         self.cg_max_steps = cg_max_steps
         self.cg_damping = cg_damping
         self.line_search_shrinking_factor = line_search_shrinking_factor

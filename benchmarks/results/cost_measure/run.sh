@@ -5,8 +5,10 @@
 #   SEEDS="0" bash benchmarks/results/cost_measure/run.sh    # one seed
 #   PART=report bash benchmarks/results/cost_measure/run.sh  # only the report, from the committed cells
 #   RESULTS=runs/cost_measure_xf OUT=benchmarks/results/cost_measure/cross_fit bash benchmarks/results/cost_measure/run.sh
-#       # the study again with the package's current defaults (the cross-fitted projection test, the rollout
-#       # reference), its snapshot and report in OUT beside the committed one
+#       # the study again with the cross-fitted projection test and the rollout reference (PCPO's test on each
+#       # update, see EARLIER below), its snapshot and report in OUT beside the committed one
+#   UPDATE=current RESULTS=runs/cost_measure_ev OUT=benchmarks/results/cost_measure/every_violation bash ...run.sh
+#       # the same with today's defaults (every violated update projected)
 #
 # Bodies HopperLongLeg, HopperShortLeg, Walker2dLongLeg; arms grpcpo, grpcpo_rate, pcpo_source_quantile,
 # pcpo_source_quantile_rate, pcpo_rate (`sb3-grcpo measure`); 150k steps per cell, an evaluation every 10k steps
@@ -22,12 +24,21 @@ SEEDS="${SEEDS:-0 1 2}"
 PART="${PART:-all}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 S=(python -m sb3_grcpo.experiments)
-R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000)
+# The update these cells were made with: PCPO's test on every update (every violated update projected became the
+# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
+# UPDATE=current: today's defaults instead (the folder then starts from the sources by `sb3-grcpo adopt`).
+EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
+[[ "${UPDATE:-earlier}" == current ]] && EARLIER=()
+R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000 "${EARLIER[@]}")
 
 if [[ "$PART" != report ]]; then
   mkdir -p "$RESULTS"
-  [ -f "$RESULTS/manifest.json" ] || cp benchmarks/results/evaluation/cells/manifest.json "$RESULTS/"
-  [ -d "$RESULTS/source" ] || cp -r benchmarks/results/evaluation/cells/source "$RESULTS/"
+  if [[ "${UPDATE:-earlier}" == current ]]; then
+    [ -f "$RESULTS/manifest.json" ] || "${S[@]}" adopt --from benchmarks/results/evaluation/cells --results-dir "$RESULTS"
+  else
+    [ -f "$RESULTS/manifest.json" ] || cp benchmarks/results/evaluation/cells/manifest.json "$RESULTS/"
+    [ -d "$RESULTS/source" ] || cp -r benchmarks/results/evaluation/cells/source "$RESULTS/"
+  fi
   for seed in $SEEDS; do
     "${S[@]}" measure --robots Hopper --variants LongLeg ShortLeg --seeds "$seed" "${R[@]}"
     "${S[@]}" measure --robots Walker2d --variants LongLeg --seeds "$seed" "${R[@]}"

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# PCPO (rate measure) from scratch on HalfCheetah and Walker2d, both bodies, rerun with this package's current defaults
-# (the cross-fitted projection test): 300k steps, seeds 0-2, the paper-budget evaluation's protocol (an evaluation every
-# 25k steps x 5 episodes, 50 final ones, deterministic and stochastic). No source is needed. The cells it replaces:
-# the pcpo_rate cells of `../cells_paper_budget/train` (made with the in-sample test).
+# PCPO (rate measure) from scratch on HalfCheetah and Walker2d, both bodies, rerun with the cross-fitted projection test
+# (PCPO's test on each update, see EARLIER below; the cells of today's default are options/every_violation): 300k
+# steps, seeds 0-2, the paper-budget evaluation's protocol (an evaluation every 25k steps x 5 episodes, 50 final ones,
+# deterministic and stochastic). No source is needed. The cells it replaces: the pcpo_rate cells of
+# `../cells_paper_budget/train` (made with the in-sample test).
 #
 #   bash benchmarks/results/evaluation/pcpo_rate_cross_fit/reproduce.sh        # run (or resume), snapshot, report
 #   PART=snapshot bash ...reproduce.sh   # snapshot the cells finished so far (while workers run), then report
@@ -19,12 +20,15 @@ OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 PART="${PART:-all}"
 OLD="$HERE/../cells_paper_budget"
 S=(python -m sb3_grcpo.experiments)
+# The update these cells were made with: PCPO's test on every update (every violated update projected became the
+# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
+EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
 if [[ "$PART" == all ]]; then
   mkdir -p "$RESULTS"
   [[ -f "$RESULTS/manifest.json" ]] || cp "$OLD/manifest.json" "$RESULTS/"
   for seed in ${SEEDS:-0 1 2}; do  # seed by seed, so that every body has seed 0 first
     "${S[@]}" compare --robots HalfCheetah Walker2d --variants ShortLeg LongLeg --seeds "$seed" --methods pcpo_rate \
-      --budget "${BUDGET:-300000}" --results-dir "$RESULTS" --eval-freq 25000 --eval-episodes 5 --workers "${WORKERS:-1}"
+      --budget "${BUDGET:-300000}" --results-dir "$RESULTS" --eval-freq 25000 --eval-episodes 5 --workers "${WORKERS:-1}" "${EARLIER[@]}"
   done
 fi
 if [[ "$PART" != report ]]; then  # the cells finished so far, progress.csv included (the constraint's activity)
