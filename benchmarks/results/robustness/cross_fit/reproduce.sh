@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# PCPO's robustness across seeds with the cross-fitted projection test (the default), beside the same PCPO with the
+# PCPO's robustness across seeds with the cross-fitted projection test, beside the same PCPO with the
 # test in sample and the unconstrained TRPO: HopperLongLeg-v4, 250k steps, seeds 0-3, the runner's `robust` stage
 # (arms trpo, pcpo_rate_in_sample, pcpo_rate; settings hyperparams/pcpo.yml). Resumable: a finished cell is skipped.
 #
@@ -10,16 +10,20 @@
 # RESULTS: the results folder (default runs/robustness_xf); SEEDS (default "0 1 2 3"); WORKERS (default 1); ARMS (default
 # the stage's: trpo pcpo_rate_in_sample pcpo_rate). The two candidate arms measured beside them (seed 0 so far):
 #   ARMS="pcpo_rate_cross_fit_test pcpo_rate_confident" SEEDS=0 bash ...reproduce.sh
+#   ARMS="pcpo_rate_every_violation" bash ...reproduce.sh   # today's default (every violated update projected)
+# The arm pcpo_rate is PCPO's test on each update, the default these cells were made with; the folder's commands pass
+# it (EARLIER) so that it resumes, and pcpo_rate_every_violation sets today's default as its own switch.
 set -euo pipefail
 HERE="$(cd "$(dirname "$0")" && pwd)"
 cd "$HERE/../../../.."
 RESULTS="${RESULTS:-runs/robustness_xf}"
 PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
+EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
 if [[ "$PART" == all ]]; then
   # shellcheck disable=SC2086
   "${S[@]}" robust --robots Hopper --variants LongLeg --seeds ${SEEDS:-0 1 2 3} --budget 250000 \
-    --workers "${WORKERS:-1}" --results-dir "$RESULTS" ${ARMS:+--arms $ARMS}
+    --workers "${WORKERS:-1}" --results-dir "$RESULTS" "${EARLIER[@]}" ${ARMS:+--arms $ARMS}
 fi
 if [[ "$PART" != report ]]; then  # the cells finished so far, progress.csv included (the constraint's activity)
   bash benchmarks/snapshot_cells.sh "$RESULTS" "$HERE/cells"
