@@ -495,7 +495,7 @@ def test_every_violation_is_projected_by_default_except_in_the_papers_form(tmp_p
     assert projects_every_violation(None, "cross_fit") and projects_every_violation(None, "cross_fit_test")
     assert not projects_every_violation(None, "in_sample")
     assert projects_every_violation(True, "in_sample") and not projects_every_violation(False, "cross_fit")
-    with pytest.raises(TypeError, match="project_every_violation must be True, False or None"):
+    with pytest.raises(ValueError, match="project_every_violation must be True, False or None"):
         projects_every_violation("False", "cross_fit")
     assert PCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).project_every_violation is True
     paper = PCPO("MlpPolicy", make_env(), seed=0, projection_estimate="in_sample", **TOY_KWARGS)

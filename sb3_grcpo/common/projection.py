@@ -7,6 +7,8 @@ import numpy as np
 import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
 
+from sb3_grcpo.common.checks import check_switch
+
 PROJECTIONS = ("kl", "l2")
 #: How the projection's inner products are estimated: "cross_fit" (default: from two halves of the rollout, each
 #: gradient paired with the other half's, so their shared noise cancels), "in_sample" (the papers' and every
@@ -27,15 +29,8 @@ def projects_every_violation(project_every_violation: bool | None, projection_es
     :param projection_estimate: one of :data:`PROJECTION_ESTIMATES`
     :return: True unless asked not to, or for ``projection_estimate="in_sample"`` by default
     """
-    if project_every_violation is None:
-        return projection_estimate != "in_sample"
-    if not isinstance(project_every_violation, (bool, np.bool_)):
-        raise TypeError(
-            f"project_every_violation must be True, False or None (the default of projection_estimate), got "
-            f"{project_every_violation!r} ({type(project_every_violation).__name__}); a string such as 'False' "
-            "would read as True."
-        )
-    return bool(project_every_violation)
+    given = check_switch("project_every_violation", project_every_violation, "the default of projection_estimate")
+    return projection_estimate != "in_sample" if given is None else given
 
 
 def solve_fisher_system(

@@ -6,6 +6,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
+from sb3_grcpo.common.checks import check_switch
 from sb3_grcpo.common.constraints import CostConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.grpcpo.phase1 import (
@@ -141,9 +142,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         if reference_estimator not in REFERENCE_ESTIMATORS:
             raise ValueError(f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)}.")
         self.reference_estimator = reference_estimator
-        if not isinstance(risk_limit_floor, (bool, np.bool_)):
-            raise ValueError(f"risk_limit_floor must be True or False, got {risk_limit_floor!r}.")
-        self.risk_limit_floor = bool(risk_limit_floor)
+        self.risk_limit_floor = check_switch("risk_limit_floor", risk_limit_floor)
         # Phase-1 outcome (saved with the model).
         self.phase1_done = False
         self.mu_ref = float("nan")

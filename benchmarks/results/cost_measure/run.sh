@@ -24,11 +24,7 @@ SEEDS="${SEEDS:-0 1 2}"
 PART="${PART:-all}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 S=(python -m sb3_grcpo.experiments)
-# The update these cells were made with: PCPO's test on every update (every violated update projected became the
-# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
-# UPDATE=current: today's defaults instead (the folder then starts from the sources by `sb3-grcpo adopt`).
-EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
-[[ "${UPDATE:-earlier}" == current ]] && EARLIER=()
+source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000 "${EARLIER[@]}")
 
 if [[ "$PART" != report ]]; then

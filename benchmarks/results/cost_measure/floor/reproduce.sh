@@ -23,9 +23,7 @@ RESULTS="${RESULTS:-runs/cost_measure_floor}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
-# The update these cells were made with: PCPO's test on every update (every violated update projected became the
-# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
-EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
+source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers 1 --budget 150000 --arms grpcpo grpcpo_rate "${EARLIER[@]}")
 if [[ "$PART" == all ]]; then
   mkdir -p "$RESULTS"

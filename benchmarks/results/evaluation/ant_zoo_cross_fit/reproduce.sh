@@ -23,11 +23,7 @@ PART="${PART:-all}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 OLD="$HERE/../cells_ant_zoo_settings"
 S=(python -m sb3_grcpo.experiments)
-# The update these cells were made with: PCPO's test on every update (every violated update projected became the
-# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
-# UPDATE=current: today's defaults instead (the folder then starts from the source by `sb3-grcpo adopt`).
-EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
-[[ "${UPDATE:-earlier}" == current ]] && EARLIER=()
+source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 Z=(--results-dir "$RESULTS" --eval-freq 50000 --eval-episodes 5 --workers "${WORKERS:-1}"
   --override ppo:gae_lambda=0.95 --override "ppo:policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]))")
 if [[ "$PART" == all ]]; then

@@ -20,9 +20,7 @@ OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 PART="${PART:-all}"
 OLD="$HERE/../cells_paper_budget"
 S=(python -m sb3_grcpo.experiments)
-# The update these cells were made with: PCPO's test on every update (every violated update projected became the
-# default after them), recorded as overrides so that the folder resumes and a fresh one trains the same cells.
-EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
+source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 if [[ "$PART" == all ]]; then
   mkdir -p "$RESULTS"
   [[ -f "$RESULTS/manifest.json" ]] || cp "$OLD/manifest.json" "$RESULTS/"

@@ -19,7 +19,7 @@ cd "$HERE/../../../.."
 RESULTS="${RESULTS:-runs/robustness_xf}"
 PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
-EARLIER=(--override pcpo:project_every_violation=False --override grpcpo:project_every_violation=False)
+source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 if [[ "$PART" == all ]]; then
   # shellcheck disable=SC2086
   "${S[@]}" robust --robots Hopper --variants LongLeg --seeds ${SEEDS:-0 1 2 3} --budget 250000 \
