@@ -4,6 +4,7 @@
 #   bash benchmarks/results/cost_measure/run.sh              # all three seeds, seed by seed
 #   SEEDS="0" bash benchmarks/results/cost_measure/run.sh    # one seed
 #   PART=report bash benchmarks/results/cost_measure/run.sh  # only the report, from the committed cells
+#   PART=snapshot ... run.sh   # snapshot the cells finished so far (while workers run), then report
 #   RESULTS=runs/cost_measure_xf OUT=benchmarks/results/cost_measure/cross_fit bash benchmarks/results/cost_measure/run.sh
 #       # the study again with the cross-fitted projection test and the rollout reference (PCPO's test on each
 #       # update, see EARLIER below), its snapshot and report in OUT beside the committed one
@@ -27,7 +28,7 @@ S=(python -m sb3_grcpo.experiments)
 source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
 R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers "$WORKERS" --budget 150000 "${EARLIER[@]}")
 
-if [[ "$PART" != report ]]; then
+if [[ "$PART" == all ]]; then
   mkdir -p "$RESULTS"
   if [[ "${UPDATE:-earlier}" == current ]]; then
     [ -f "$RESULTS/manifest.json" ] || "${S[@]}" adopt --from benchmarks/results/evaluation/cells --results-dir "$RESULTS"
@@ -39,13 +40,8 @@ if [[ "$PART" != report ]]; then
     "${S[@]}" measure --robots Hopper --variants LongLeg ShortLeg --seeds "$seed" "${R[@]}"
     "${S[@]}" measure --robots Walker2d --variants LongLeg --seeds "$seed" "${R[@]}"
   done
-
-  # The snapshot (small files of every finished cell, with the training logs) and the report from it.
-  mkdir -p "$OUT/cells"
-  cp "$RESULTS/manifest.json" "$OUT/cells/"
-  (
-    cd "$RESULTS"
-    find train -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv -o -name progress.csv \) -print0
-  ) | (cd "$RESULTS" && xargs -0 cp --parents -t "$OUT/cells")
+fi
+if [[ "$PART" != report ]]; then  # the finished cells' small files, progress.csv included (the constraint's activity)
+  bash benchmarks/snapshot_cells.sh "$RESULTS" "$OUT/cells"
 fi
 "${S[@]}" report --results-dir "$OUT/cells" --out "$OUT"
