@@ -5,6 +5,7 @@ from typing import NamedTuple
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -117,24 +118,47 @@ class CostRolloutBuffer(RolloutBuffer):
         reward: np.ndarray,
         episode_start: np.ndarray,
         value: th.Tensor | None,
-        log_prob: th.Tensor,
+        log_prob: th.Tensor | None,
         cost: np.ndarray | None = None,
         cost_value: th.Tensor | None = None,
     ) -> None:
         """
-        Same as ``RolloutBuffer.add``, plus the step's cost.
+        Same as ``RolloutBuffer.add`` (the same arrays, written in place without its intermediate copies), plus the
+        step's cost.
 
         :param value: V(s_t), or None when the critics are evaluated after the rollout
             (then call :meth:`set_values` before :meth:`compute_returns_and_advantage`)
+        :param log_prob: log pi(a_t|s_t), or None when they are computed after the rollout (then call
+            :meth:`set_log_probs`)
         :param cost: per-env cost of this step (time-outs already bootstrapped)
         :param cost_value: V_C(s_t), or None (see ``value``)
         """
         pos = self.pos
+        if isinstance(self.observation_space, spaces.Discrete):
+            obs = obs.reshape((self.n_envs, *self.obs_shape))
+        self.observations[pos] = obs
+        self.actions[pos] = action.reshape((self.n_envs, self.action_dim))
+        self.rewards[pos] = reward
+        self.episode_starts[pos] = episode_start
+        if value is not None:
+            self.values[pos] = value.clone().cpu().numpy().flatten()
+        if log_prob is not None:
+            self.log_probs[pos] = log_prob.reshape(-1).cpu().numpy()
         if cost is not None:
-            self.costs[pos] = np.asarray(cost, dtype=np.float32)
+            self.costs[pos] = cost
         if cost_value is not None:
             self.cost_values[pos] = cost_value.clone().cpu().numpy().flatten()
-        super().add(obs, action, reward, episode_start, th.zeros(self.n_envs) if value is None else value, log_prob)
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+
+    def set_log_probs(self, log_probs: th.Tensor) -> None:
+        """
+        Write the log-probabilities of every stored step's action.
+
+        :param log_probs: log pi(a_t|s_t), in step-major order (``buffer_size * n_envs``)
+        """
+        self.log_probs[:] = log_probs.detach().cpu().numpy().reshape(self.buffer_size, self.n_envs)
 
     def set_values(self, values: np.ndarray, cost_values: np.ndarray) -> None:
         """

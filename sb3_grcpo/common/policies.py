@@ -9,11 +9,14 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
-from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.nn import functional as F
+
+from sb3_grcpo.common.fisher import gaussian_mlp_layers
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -54,30 +57,53 @@ class CostActorCriticPolicy(ActorCriticPolicy):
             lr=lr_schedule(1),
             **optimizer_kwargs,
         )
+        # the actor as a chain of layers where it is a diagonal-Gaussian MLP (the sampler's and Fisher's fast path)
+        self._gaussian_mlp_layers = gaussian_mlp_layers(self)
 
     def sample_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
-        Sample actions and their log-probabilities, as ``forward`` does, without the critic.
+        Sample actions as ``forward`` does, without the critic, and return what their log-probabilities are
+        computed from later, batched over a whole rollout (:meth:`log_prob_of_draws`).
 
-        For a diagonal Gaussian (the MuJoCo case) the sample and its log-density are written out
-        directly, which skips ``torch.distributions``' per-call construction and validation (a large
-        share of per-step time for small networks); the numbers are those of
-        ``DiagGaussianDistribution``. Other distributions go through ``get_distribution``.
+        For a diagonal-Gaussian MLP actor (the MuJoCo case, see
+        :func:`~sb3_grcpo.common.fisher.gaussian_mlp_layers`) the mean is the chain of its layers called directly
+        and the sample ``mean + noise * std`` is written out, which skips ``torch.distributions``' per-call
+        construction and the modules' call overhead (most of a step's time for small networks); the draws are then
+        the standard-normal noise. The actions are ``DiagGaussianDistribution``'s bit for bit, from the same draws
+        of torch's generator. Other distributions go through ``get_distribution`` and their draws are the
+        log-probabilities themselves.
 
         :param obs: a batch of observations (already a tensor)
-        :return: actions ``(batch, *action_shape)`` and log-probabilities (batch,)
+        :return: actions ``(batch, *action_shape)`` and the draws (the noise ``(batch, action_dim)``, or the
+            log-probabilities ``(batch,)``)
         """
-        if not isinstance(self.action_dist, DiagGaussianDistribution) or self.squash_output:
+        layers = self._gaussian_mlp_layers
+        if layers is None:
             distribution = self.get_distribution(obs)
             actions = distribution.get_actions()
             return actions, distribution.log_prob(actions)
-        features = super().extract_features(obs, self.pi_features_extractor)
-        mean = self.action_net(self.mlp_extractor.forward_actor(features))
-        log_std = self.log_std.expand_as(mean)
-        noise = th.randn_like(mean)
-        actions = mean + noise * th.exp(log_std)
-        log_prob = (-0.5 * noise.square() - log_std - _HALF_LOG_2PI).sum(dim=1)
-        return actions, log_prob
+        hidden = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        if type(self.pi_features_extractor) is FlattenExtractor:  # its forward, without two modules' call overhead
+            hidden = hidden.flatten(1)
+        else:
+            hidden = self.pi_features_extractor(hidden)
+        for layer in layers:
+            hidden = F.linear(hidden, layer.weight, layer.bias) if isinstance(layer, nn.Linear) else layer.forward(hidden)
+        noise = th.randn_like(hidden)
+        return hidden + noise * th.exp(self.log_std), noise
+
+    def log_prob_of_draws(self, draws: th.Tensor) -> th.Tensor:
+        """
+        The log-probabilities of actions :meth:`sample_actions` drew, from its draws (batched; for the Gaussian the
+        sum over action dimensions of ``-noise^2 / 2 - log_std - log(2 pi) / 2``, the same numbers as
+        ``DiagGaussianDistribution.log_prob`` of the actions, computed row by row or all at once).
+
+        :param draws: :meth:`sample_actions`' draws, concatenated
+        :return: the log-probabilities (batch,)
+        """
+        if self._gaussian_mlp_layers is None:
+            return draws
+        return (-0.5 * draws.square() - self.log_std - _HALF_LOG_2PI).sum(dim=1)
 
     def _critic_features(self, obs: PyTorchObs) -> th.Tensor:
         return super().extract_features(obs, self.vf_features_extractor)

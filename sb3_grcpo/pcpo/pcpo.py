@@ -37,6 +37,7 @@ from sb3_grcpo.common.costs import (
     read_costs,
     summarize_episodes,
 )
+from sb3_grcpo.common.fisher import GaussianFisherProduct, gaussian_mlp_layers
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.common.projection import (
     PROJECTION_ESTIMATES,
@@ -587,6 +588,7 @@ class PCPO(OnPolicyAlgorithm):
         self._rollout_cost, self._rollout_steps, self._rollout_episodes = 0.0, 0, []
         segment_cost, segment_steps = np.zeros(env.num_envs), np.zeros(env.num_envs, dtype=np.int64)
         self._rollout_segments = []
+        draws: list[th.Tensor] = []  # what the actions' log-probabilities are computed from (sample_actions)
         if self.use_sde:
             self.policy.reset_noise(env.num_envs)
 
@@ -597,9 +599,11 @@ class PCPO(OnPolicyAlgorithm):
                 self.policy.reset_noise(env.num_envs)
 
             with th.no_grad():
-                # Only the actor runs per step; the critics run once, batched, after the rollout.
+                # Only the actor runs per step; the critics and the log-probabilities are computed once, batched,
+                # after the rollout.
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
-                actions_tensor, log_probs = self.policy.sample_actions(obs_tensor)
+                actions_tensor, step_draws = self.policy.sample_actions(obs_tensor)
+            draws.append(step_draws)
             actions = actions_tensor.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
 
             clipped_actions = actions
@@ -659,7 +663,7 @@ class PCPO(OnPolicyAlgorithm):
                 rewards,
                 self._last_episode_starts,  # type: ignore[arg-type]
                 None,
-                log_probs,
+                None,
                 cost=costs,
             )
             self._last_obs = new_obs  # type: ignore[assignment]
@@ -668,6 +672,8 @@ class PCPO(OnPolicyAlgorithm):
         self._rollout_segments.extend(
             (float(cost), int(steps)) for cost, steps in zip(segment_cost, segment_steps, strict=True) if steps > 0
         )
+        with th.no_grad():
+            rollout_buffer.set_log_probs(self.policy.log_prob_of_draws(th.cat(draws)))
         self._evaluate_critics(rollout_buffer, new_obs, dones)
 
         callback.update_locals(locals())
@@ -704,16 +710,25 @@ class PCPO(OnPolicyAlgorithm):
         )
 
     # ------------------------------------------------------------------ update
-    def _actor_parameters(self, kl_div: th.Tensor) -> tuple[list[nn.Parameter], th.Tensor]:
+    def _actor_parameters(
+        self, kl_div: th.Tensor, observations: th.Tensor
+    ) -> tuple[list[nn.Parameter], Callable[..., th.Tensor]]:
         """
+        :param kl_div: the mean KL to the old policy over ``observations``, with its graph
+        :param observations: the batch
         :return: the parameters the KL depends on (the actor; critics' names contain "value" and are
-            skipped as in sb3-contrib's TRPO) and the KL's flat gradient with its graph
+            skipped as in sb3-contrib's TRPO) and the Fisher-vector product ``(v, retain_graph=True) -> H v``:
+            the closed form of :class:`~sb3_grcpo.common.fisher.GaussianFisherProduct` where the actor is a
+            diagonal-Gaussian MLP, else :meth:`hessian_vector_product` (sb3-contrib's double backward)
         """
         candidates = [param for name, param in self.policy.named_parameters() if "value" not in name and param.requires_grad]
-        grads = th.autograd.grad(kl_div, candidates, create_graph=True, allow_unused=True)
+        layers = gaussian_mlp_layers(self.policy)
+        grads = th.autograd.grad(kl_div, candidates, create_graph=layers is None, allow_unused=True, retain_graph=True)
         actor_params = [param for param, grad in zip(candidates, grads, strict=True) if grad is not None]
+        if layers is not None:
+            return actor_params, GaussianFisherProduct(self.policy, layers, observations, actor_params, self.cg_damping)
         grad_kl = th.cat([grad.reshape(-1) for grad in grads if grad is not None])
-        return actor_params, grad_kl
+        return actor_params, partial(self.hessian_vector_product, actor_params, grad_kl)
 
     def hessian_vector_product(
         self, params: list[nn.Parameter], grad_kl: th.Tensor, vector: th.Tensor, retain_graph: bool = True
@@ -768,7 +783,7 @@ class PCPO(OnPolicyAlgorithm):
         batch = SurrogateBatch(data, actions, advantages, cost_advantages, old_distribution)
         if self.projection_estimate == "in_sample":
             reward_surrogate, cost_surrogate, kl_div = self._surrogates(batch)
-            actor_params, grad_kl = self._actor_parameters(kl_div)
+            actor_params, hvp = self._actor_parameters(kl_div, data.observations)
             g = flat_grad(reward_surrogate, actor_params, retain_graph=True)
             a = flat_grad(cost_surrogate, actor_params, retain_graph=True)
             halves = None
@@ -777,7 +792,7 @@ class PCPO(OnPolicyAlgorithm):
             # sample-weighted means (the whole rollout's gradients).
             reward_terms, cost_terms, kl_div = self._surrogate_terms(batch)
             reward_surrogate = reward_terms.mean()
-            actor_params, grad_kl = self._actor_parameters(kl_div)
+            actor_params, hvp = self._actor_parameters(kl_div, data.observations)
             in_a = cross_fit_halves(data.positions, self.n_steps, self.n_envs)
             share_a = float(in_a.float().mean())
             if not 0.0 < share_a < 1.0:
@@ -796,7 +811,7 @@ class PCPO(OnPolicyAlgorithm):
             actor_params=actor_params,
             g=g,
             a=a,
-            hvp=partial(self.hessian_vector_product, actor_params, grad_kl),
+            hvp=hvp,
             halves=halves,
         )
 
