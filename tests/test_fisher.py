@@ -146,3 +146,25 @@ def test_a_seeded_update_takes_the_double_backwards_step_within_its_own_rounding
     difference = float(th.linalg.vector_norm(closed_form_step - double_backward_step) / norm)
     assert 0.0 < rounding < 1e-5
     assert difference <= max(3.0 * rounding, 1e-6)
+
+
+@pytest.mark.parametrize("use_sde", [False, True])
+def test_a_rollouts_stored_log_probabilities_are_those_of_its_stored_actions(use_sde):
+    """Both sampler paths through PCPO's rollout (the Gaussian MLP's draws, computed into log-probabilities after the
+    rollout; gSDE's distribution, whose draws are the log-probabilities): the buffer holds log pi(a|s) of the stored
+    actions under the policy that drew them."""
+    model = PCPO(
+        "MlpPolicy", make_vec_env("HopperShortLeg-v4", n_envs=2, seed=0), n_steps=64, seed=0, use_sde=use_sde,
+        cost_rate_limit=0.0, policy_kwargs=dict(log_std_init=-0.5),  # a log std that is not 0 enters the log-density
+    )  # fmt: skip
+    assert (model.policy._gaussian_mlp_layers is None) == use_sde
+    _, callback = model._setup_learn(model.n_steps * model.n_envs)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+    buffer = model.rollout_buffer
+    observations = th.as_tensor(buffer.observations.reshape(-1, *buffer.obs_shape))
+    actions = th.as_tensor(buffer.actions.reshape(-1, buffer.action_dim))
+    with th.no_grad():
+        _, expected, _ = model.policy.evaluate_actions(observations, actions)
+    stored = th.as_tensor(buffer.log_probs.reshape(-1))
+    assert th.allclose(stored, expected.float(), rtol=1e-5, atol=1e-4)
+    assert not th.allclose(stored, stored[:1].expand_as(stored))  # a real per-step quantity
