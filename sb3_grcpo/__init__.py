@@ -2,7 +2,8 @@
 
 Importing the package registers the morphology-variant environment ids
 (``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``) with Gymnasium, which is cheap: the algorithms (and
-torch) are imported on first use of ``sb3_grcpo.PCPO`` / ``sb3_grcpo.GRPCPO``.
+torch) are imported on first use of ``sb3_grcpo.PCPO`` / ``sb3_grcpo.GRPCPO``. ``sb3_grcpo.sources`` finds
+the PPO sources that ship with the package.
 """
 
 from typing import TYPE_CHECKING, Any
@@ -16,7 +17,7 @@ if TYPE_CHECKING:
 
 register_envs()
 
-__all__ = ["GRPCPO", "PCPO", "__version__"]
+__all__ = ["GRPCPO", "PCPO", "__version__", "sources"]
 
 
 def __getattr__(name: str) -> Any:
@@ -28,4 +29,8 @@ def __getattr__(name: str) -> Any:
         from sb3_grcpo.grpcpo import GRPCPO
 
         return GRPCPO
+    if name == "sources":
+        import sb3_grcpo.sources as sources
+
+        return sources
     raise AttributeError(f"module 'sb3_grcpo' has no attribute {name!r}")

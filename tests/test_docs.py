@@ -3,8 +3,8 @@ README runs (at a small budget), every relative link and image of the README and
 repository, and nothing names a file outside it.
 
 The examples are files (``docs/examples/*.py``, shown in the pages with ``literalinclude``); the README's two
-examples are the same files, verbatim. Each runs in a subprocess from a scratch folder that sees the repository's
-``benchmarks/`` (the committed source policy), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps,
+examples are the same files, verbatim. Each runs in a subprocess from an empty scratch folder (the GRPCPO examples
+load the PPO source that ships with the package), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps,
 at most 128 training steps, 2 Phase-1 episodes fitted to a max error of 0.25, 1 evaluation episode, clips of 5
 frames.
 """
@@ -88,7 +88,6 @@ def test_example_runs_at_a_small_budget(example, tmp_path):
         if IN_CI:
             pytest.fail(f"CI must run {example.name}: no headless OpenGL for MuJoCo (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
         pytest.skip("no headless OpenGL for MuJoCo")
-    (tmp_path / "benchmarks").symlink_to(REPO / "benchmarks")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]), "MPLBACKEND": "Agg"}
     env.setdefault("MUJOCO_GL", "egl")
     env["OMP_NUM_THREADS"] = "1"

@@ -10,7 +10,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: Lowest first. A module belongs to the longest prefix listed.
 LAYERS: list[tuple[str, ...]] = [
-    ("sb3_grcpo.version", "sb3_grcpo.envs", "sb3_grcpo.common"),
+    ("sb3_grcpo.version", "sb3_grcpo.envs", "sb3_grcpo.common", "sb3_grcpo.sources"),
     ("sb3_grcpo.evaluation", "sb3_grcpo.plots"),
     ("sb3_grcpo.pcpo",),
     ("sb3_grcpo.grpcpo",),
@@ -20,7 +20,12 @@ LAYERS: list[tuple[str, ...]] = [
 #: Siblings of the top layer that must not import each other.
 SEPARATE = ("sb3_grcpo.experiments", "zoo_plugin")
 #: What ``from sb3_grcpo import NAME`` reaches (the package's lazy exports).
-ROOT_EXPORTS = {"PCPO": "sb3_grcpo.pcpo", "GRPCPO": "sb3_grcpo.grpcpo", "register_envs": "sb3_grcpo.envs"}
+ROOT_EXPORTS = {
+    "PCPO": "sb3_grcpo.pcpo",
+    "GRPCPO": "sb3_grcpo.grpcpo",
+    "register_envs": "sb3_grcpo.envs",
+    "sources": "sb3_grcpo.sources",
+}
 
 
 def _prefix(module: str) -> str | None:

@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 from zoo_runs import TIMEOUT, ZOO_TINY, zoo_env, zoo_source
 
+from sb3_grcpo import sources
 from sb3_grcpo.envs import ROBOTS
 from sb3_grcpo.videos import body_frame, side_by_side, write_clip
 
 REPO = Path(__file__).resolve().parents[1]
+#: The committed evaluation's cells: the report's clip test takes their results (the tables' rows) from there.
 COMMITTED = REPO / "benchmarks/results/evaluation/cells"
 
 
@@ -76,10 +78,13 @@ def test_record_video_of_grpcpo_and_report_clips(tmp_path):
     (video,) = (run / "videos").glob("*.mp4")
     assert iio.imread(video).shape[0] >= 20
 
-    # the report's clip: the committed source unchanged next to a GRPCPO model (the zoo's, as that body's cell)
+    # the report's clip: the shipped source unchanged next to a GRPCPO model (the zoo's, as that body's cell), in a
+    # results folder with the committed evaluation's results of those cells
     root = tmp_path / "cells"
-    for cell in ("source/HopperTilt-v4/ppo/seed0", "zero-shot/HopperShortLeg-v4/source/seed0"):
-        shutil.copytree(COMMITTED / cell, root / cell)
+    source = root / "source/HopperTilt-v4/ppo/seed0"
+    shutil.copytree(sources.path("HopperTilt-v4"), source)
+    shutil.copyfile(COMMITTED / "source/HopperTilt-v4/ppo/seed0/result.json", source / "result.json")
+    shutil.copytree(COMMITTED / "zero-shot/HopperShortLeg-v4/source/seed0", root / "zero-shot/HopperShortLeg-v4/source/seed0")
     shutil.copyfile(COMMITTED / "manifest.json", root / "manifest.json")
     grpcpo = root / "train/HopperShortLeg-v4/grpcpo/seed0"
     shutil.copytree(COMMITTED / "train/HopperShortLeg-v4/grpcpo/seed0", grpcpo)

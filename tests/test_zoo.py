@@ -152,7 +152,7 @@ print(json.dumps({
     assert report["loader"] != "_RegisterAfterExec"  # rl_zoo3 keeps its own loader
 
 
-def test_wheel_ships_the_hook_at_its_root_and_the_hyperparameter_files(tmp_path):
+def test_wheel_ships_the_hook_at_its_root_the_hyperparameter_files_and_the_sources(tmp_path):
     source = tmp_path / "src"
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
     for name in ("sb3_grcpo", "zoo_plugin", "hyperparams"):
@@ -184,6 +184,9 @@ def test_wheel_ships_the_hook_at_its_root_and_the_hyperparameter_files(tmp_path)
         for algo in ("ppo", "pcpo", "grpcpo"):
             packaged = archive.read(f"sb3_grcpo/default_hyperparams/{algo}.yml")  # package data, read by importlib
             assert packaged == (REPO / f"hyperparams/{algo}.yml").read_bytes()
+        for name in ("model.zip", "vecnormalize.pkl"):  # the shipped PPO source (sb3_grcpo.sources)
+            shipped = archive.read(f"sb3_grcpo/sources/HopperTilt-v4/{name}")
+            assert shipped == (REPO / f"sb3_grcpo/sources/HopperTilt-v4/{name}").read_bytes()
     assert {"zoo_plugin/_hook.py", "zoo_plugin/registration.py", "sb3_grcpo/__init__.py"} <= names
 
 

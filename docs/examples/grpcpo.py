@@ -1,8 +1,8 @@
-from sb3_grcpo import GRPCPO
+from sb3_grcpo import GRPCPO, sources
 from sb3_grcpo.evaluation import evaluate_with_cost
 
-# a PPO policy of the stock Hopper (a run folder: model.zip and vecnormalize.pkl), moved to longer legs
-source = "benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0"
+# the PPO policy of the stock Hopper that ships with the package (model.zip, vecnormalize.pkl), moved to longer legs
+source = sources.path("HopperTilt-v4")
 model = GRPCPO.load_source(source, env="HopperLongLeg-v4", delta_target=0.5, verbose=1)
 model.learn(total_timesteps=300_000)  # Phase 1 (the source's reference episodes) runs first
 model.save("grpcpo_hopper_long")

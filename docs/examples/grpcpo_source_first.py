@@ -1,8 +1,8 @@
 import gymnasium as gym
 
-from sb3_grcpo import GRPCPO
+from sb3_grcpo import GRPCPO, sources
 
-source = "benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0"
+source = sources.path("HopperTilt-v4")  # the PPO source that ships with the package
 model = GRPCPO.load_source(source, cost_measure="episode", reference_estimator="episode")  # the paper's form
 model.set_env(gym.make("HopperShortLeg-v4"))  # with the source's VecNormalize statistics
 model.learn(total_timesteps=100_000)  # Phase 1 on HopperShortLeg-v4, then the fine-tuning

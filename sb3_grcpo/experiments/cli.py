@@ -11,6 +11,7 @@ Subcommands::
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
     sb3-grcpo adopt      # start a results folder from another's sources (and zero-shot cells), not retrained
+    sb3-grcpo export-source  # write a source that ships with the package as a zip of your own (sb3_grcpo.sources)
 
 The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`). Every
 stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
@@ -27,6 +28,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from sb3_grcpo import sources
 from sb3_grcpo.envs.registration import SOURCE_VARIANT, env_id
 from sb3_grcpo.experiments.arms import ARMS, DEPENDENT_ARMS, PAPER_COMPARE_METHODS, STUDIES, Study
 from sb3_grcpo.experiments.cells import Cell, Experiment, is_finished, source_cell, source_dir, train_cell, zero_shot_cell
@@ -176,6 +178,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--from", dest="adopt_from", required=True, metavar="DIR", help="the results folder of the sources")
     p.add_argument("--results-dir", required=True, help="the new results folder (must not hold a run)")
+
+    p = sub.add_parser(
+        "export-source",
+        help="write a PPO source that ships with the package: OUT (the zip) and OUT's stem/vecnormalize.pkl",
+        description="Write a PPO source that ships with the package (sb3_grcpo.sources) as OUT, the policy zip, and "
+        "<OUT without .zip>/vecnormalize.pkl, its VecNormalize statistics: GRPCPO.load_source(OUT) loads both.",
+    )
+    p.add_argument("env_id", choices=sources.available(), help="the env the source was trained on")
+    p.add_argument("-o", "--out", required=True, help="the zip to write, e.g. ppo_hopper.zip")
 
     p = sub.add_parser("pipeline", help="source -> zero-shot -> compare -> report at a small budget")
     _common(
@@ -333,6 +344,13 @@ def cmd_adopt(args: argparse.Namespace) -> Path:
     return Path(args.results_dir)
 
 
+def cmd_export_source(args: argparse.Namespace) -> Path:
+    """``sb3-grcpo export-source``: :func:`~sb3_grcpo.sources.export`."""
+    model, statistics = sources.export(args.env_id, args.out)
+    print(f"[export-source] {args.env_id}: {model} and {statistics} (GRPCPO.load_source({str(model)!r}))", flush=True)
+    return model
+
+
 def cmd_pipeline(args: argparse.Namespace) -> Path:
     if args.source_budget is None or args.budget is None:
         raise ValueError("pipeline needs --budget and --source-budget.")
@@ -352,6 +370,7 @@ COMMANDS = {
     "report": cmd_report,
     "pipeline": cmd_pipeline,
     "adopt": cmd_adopt,
+    "export-source": cmd_export_source,
 }
 
 
