@@ -40,6 +40,7 @@ import sb3_grcpo  # noqa: F401  (registers the environments)
 from sb3_grcpo import GRPCPO, PCPO
 from sb3_grcpo.common.projection import solve_fisher_system, trpo_step_size
 from sb3_grcpo.evaluation import make_eval_env
+from sb3_grcpo.experiments.files import read_progress
 from sb3_grcpo.experiments.report.activity import constraint_activity
 
 
@@ -102,7 +103,7 @@ def check_cell(cell: Path, n_rollouts: int, seed: int) -> tuple[dict[str, float 
     same = pairs.step_batch == pairs.gradient_batch
     in_sample = pairs[same].predicted_cost_change
     out_of_sample = pairs[~same].groupby("step_batch").predicted_cost_change.mean()
-    progress = pd.read_csv(cell / "progress.csv") if (cell / "progress.csv").is_file() else pd.DataFrame()
+    progress = read_progress(cell)
     logged_b = progress["train/b"].dropna() if "train/b" in progress else pd.Series(dtype=float)
     violated = logged_b > 0
     activity = constraint_activity(progress) if logged_b.size else {"violated_updates": 0, "violated_unprojected": 0}

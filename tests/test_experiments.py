@@ -580,48 +580,22 @@ def test_a_source_quantile_below_zero_becomes_a_limit_of_zero(tmp_path):
         PCPO("MlpPolicy", ENV, cost_measure="rate", cost_rate_limit=-8.7e-6)
 
 
-def test_a_folder_made_with_an_earlier_update_default_is_resumed_only_with_that_default(tmp_path):
-    """A manifest without ``update_defaults`` was written before every violated update was projected by default:
-    a command with today's defaults is refused there (its cells would train another update), and the same command
-    passing the earlier default as an override resumes it. A new folder records today's defaults."""
+def test_a_folder_made_by_another_version_is_not_resumed_and_the_manifest_names_its_commit(tmp_path, monkeypatch):
+    """The manifest records the package version (compared: another version's algorithms may train other cells) and
+    the commit of the checkout that made the folder (recorded, not compared)."""
+    from sb3_grcpo.experiments import manifest as manifest_module
     from sb3_grcpo.experiments.manifest import MANIFEST_FILE, check_manifest, compatibility_settings
 
-    old = Experiment(str(tmp_path / "old"), budget=BUDGET)
-    earlier = {key: value for key, value in compatibility_settings(old).items() if key != "update_defaults"}
-    old.root.mkdir()
-    (old.root / MANIFEST_FILE).write_text(json.dumps({**earlier, "budgets": {"train": BUDGET}}))
-    with pytest.raises(ValueError, match="update_defaults|project_every_violation"):
-        check_manifest(old, "train", write=False)
-    as_before = {algo: {"project_every_violation": False} for algo in ("pcpo", "grpcpo")}
-    resumed = Experiment(str(old.root), budget=BUDGET, overrides=as_before)
-    other = Experiment(str(old.root), budget=BUDGET, overrides={"pcpo": {"project_every_violation": True}})
-    with pytest.raises(ValueError, match="project_every_violation"):  # the folder's cells had no such override...
-        check_manifest(other, "train")
-    check_manifest(resumed, "train")  # ...but this is what they were made with
     new = Experiment(str(tmp_path / "new"), budget=BUDGET)
-    assert check_manifest(new, "train")["update_defaults"] == {"project_every_violation": "None"}
-    check_manifest(new, "train")
-
-
-def test_adopt_starts_a_folder_of_todays_update_from_another_folders_sources(results, tmp_path, capsys):
-    """The sources and zero-shot cells come along (not retrained), the training cells do not; the manifest keeps the
-    old settings with today's update defaults, so a study with today's defaults runs there (and the source stage finds
-    its cells finished). A folder that holds a run is not adopted into."""
-    root, _, args = results
-    new = tmp_path / "new"
-    assert run_cli("adopt", "--from", str(root), "--results-dir", str(new)) == 0
-    old_sources = sorted(p.relative_to(root) for p in (root / "source").rglob("*") if p.is_file() and p.name != LOCK_FILE)
-    assert old_sources and sorted(p.relative_to(new) for p in (new / "source").rglob("*") if p.is_file()) == old_sources
-    assert (new / "zero-shot").is_dir() and not (new / "train").exists()
-    manifest = json.loads((new / "manifest.json").read_text())
-    old_manifest = json.loads((root / "manifest.json").read_text())
-    assert manifest["update_defaults"] == {"project_every_violation": "None"}
-    assert manifest["budgets"] == {"source": old_manifest["budgets"]["source"]}
-    assert manifest["overrides"] == old_manifest["overrides"]
-    moved = [a if a != str(root) else str(new) for a in args]
-    assert run_cli("source", "--budget", str(BUDGET), *moved) == 0
-    assert "1 finished (skipped), 0 to run" in capsys.readouterr().out
-    assert run_cli("adopt", "--from", str(root), "--results-dir", str(new)) == 2
-    assert "already holds a run" in capsys.readouterr().err
-    assert run_cli("adopt", "--from", str(tmp_path / "nothing"), "--results-dir", str(tmp_path / "other")) == 2
-    assert "no source cells" in capsys.readouterr().err
+    written = check_manifest(new, "train")
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
+    if commit.returncode == 0:  # a test run from a checkout
+        assert written["commit"].removesuffix("+dirty") == commit.stdout.strip()
+    monkeypatch.setattr(manifest_module, "package_commit", lambda: "another-commit")
+    check_manifest(new, "train")  # the commit is not compared
+    old = Experiment(str(tmp_path / "old"), budget=BUDGET)
+    old.root.mkdir()
+    settings = {**compatibility_settings(old), "version": "0.0.1", "budgets": {"train": BUDGET}}
+    (old.root / MANIFEST_FILE).write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match=r"version: folder has '0\.0\.1'"):
+        check_manifest(old, "train", write=False)

@@ -13,7 +13,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 import sb3_grcpo  # noqa: F401
 from sb3_grcpo import GRPCPO
 from sb3_grcpo.envs.toy import ConstrainedBanditEnv, stochastic_episode_costs
-from sb3_grcpo.grpcpo.phase1 import DEFAULT_N_REFERENCE_SAMPLES, ReferenceCostCallback
+from sb3_grcpo.grpcpo.phase1 import (
+    DEFAULT_N_REFERENCE_SAMPLES,
+    ReferenceCostCallback,
+    jeffreys_no_event_bound,
+    no_cost_limit,
+)
 
 TINY = dict(n_steps=128, batch_size=128, n_critic_updates=2, n_reference_episodes=3)
 BANDIT = dict(n_steps=100, batch_size=100, gamma=0.95, target_kl=0.02, seed=0)
@@ -110,9 +115,12 @@ def test_end_to_end_phase1_once_logs_save_load_resume(hopper_source, tmp_path, m
     assert loaded.constraint.delta_t == pytest.approx(model.constraint.delta_t)
     assert loaded.mu_ref == model.mu_ref and loaded.sigma_ref == model.sigma_ref
     np.testing.assert_array_equal(loaded.reference_costs, model.reference_costs)
-    # the limit's floor: the lowest reference episode's cost (rate), saved with the model and given to its constraint
+    # the limit's floor: the lowest reference episode's cost (rate) or the no-cost limit, saved with the model and
+    # given to its constraint
     assert model.lowest_reference_cost is not None and model.lowest_reference_cost >= 0.0
-    assert loaded.lowest_reference_cost == model.lowest_reference_cost == loaded.constraint.min_cost_limit
+    no_cost = no_cost_limit(int(sum(model.reference_lengths)), "rate", model.n_steps, model.n_envs, 1.0)
+    assert model.cost_limit_floor == max(model.lowest_reference_cost, no_cost)
+    assert loaded.cost_limit_floor == model.cost_limit_floor == loaded.constraint.min_cost_limit
     for costs in (10.0, 40.0, 90.0):
         assert loaded.risk_network.risk_percentile(costs) == pytest.approx(model.risk_network.risk_percentile(costs))
     png = loaded.plot_risk_map(tmp_path / "risk_map.png")
@@ -335,11 +343,13 @@ def test_the_cost_critics_warm_start_fits_what_training_fits(tmp_path, cost_meas
         GRPCPO("MlpPolicy", make_vec_env(ConstrainedBanditEnv, n_envs=1, seed=0), source=source, warm_start_cost_critic="x")
 
 
-def test_a_source_that_never_incurs_cost_gets_a_limit_at_the_estimators_resolution_and_the_chain_form_recovers(tmp_path):
+def test_a_source_that_never_incurs_cost_gets_the_no_cost_limit_and_the_chain_form_recovers(tmp_path):
     """The source acts at -0.45 +- 0.14 on ConstrainedBanditEnv (cost when the action is above 0): no reference
     step costs. The reference, measured per rollout, is then one cost unit per rollout wide around 0 (sigma_ref
     floored there, with a warning that says what the limit means), the unchanged source scores the median
-    percentile, and the chain form, pushed into recovery when fine-tuning for reward brings costs, leaves it."""
+    percentile; the limit at delta_target, the quantile 0, is floored at the no-cost limit (here the Jeffreys bound
+    of Phase 1's few steps, above one cost unit per rollout), with a one-time warning; and the chain form, pushed
+    into recovery when fine-tuning for reward brings costs, keeps the limit."""
     from sb3_grcpo.envs.toy import ConstrainedBanditEnv
 
     source = PPO(
@@ -355,11 +365,21 @@ def test_a_source_that_never_incurs_cost_gets_a_limit_at_the_estimators_resoluti
         batch_size=100, n_reference_episodes=10, risk_linearization="chain", cost_measure="rate", seed=0,
     )  # fmt: skip
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
-    with pytest.warns(RuntimeWarning, match="no worse than"):
+    with pytest.warns(UserWarning) as caught:
         model.learn(200 * 60)
+    messages = [str(w.message) for w in caught]
+    assert any("no worse than" in m and issubclass(w.category, RuntimeWarning) for m, w in zip(messages, caught))
+    assert sum("Phase 1 saw (almost) no cost" in m for m in messages) == 1
     resolution = 1.0 / model.n_steps
+    reference_steps = int(sum(model.reference_lengths))
+    assert jeffreys_no_event_bound(reference_steps) > resolution  # 10 short episodes: fewer steps than a rollout
+    assert model.lowest_reference_cost == 0.0
+    assert model.cost_limit_floor == pytest.approx(jeffreys_no_event_bound(reference_steps))
+    assert model.constraint.cost_limit(model.delta_target) == model.cost_limit_floor
     assert model.sigma_ref == pytest.approx(resolution) and np.abs(model.reference_costs).max() <= resolution / 2
     assert model.risk_network.risk_percentile(0.0) == pytest.approx(0.5, abs=0.05)  # the unchanged source
     updates = pd.read_csv(tmp_path / "log" / "progress.csv").dropna(subset=["train/b"])
     assert updates["train/recovery"].sum() > 0  # costs came, and the flat map sent it into recovery
-    assert updates["train/recovery"].tail(10).sum() == 0 and updates["train/cost_rate"].tail(5).max() <= resolution
+    last = updates.tail(10)  # the policy keeps the no-cost limit, about two cost units per rollout here
+    assert last["train/cost_rate"].mean() <= model.cost_limit_floor and last["train/cost_rate"].max() <= 2 * resolution
+    assert np.allclose(last["train/risk_cost_limit"], model.cost_limit_floor, rtol=1e-5)

@@ -194,12 +194,10 @@ def test_nan_cost_is_refused():
         (dict(projection="l1"), "Unknown projection"),
         (dict(target_kl=0.0), "target_kl"),
         (dict(max_projection_kl=0.001), "max_projection_kl"),
-        (dict(cost_window=0), "cost_window"),
         (dict(cost_confidence_sigmas=-1.0), "cost_confidence_sigmas"),
         (dict(cost_confidence_sigmas=float("nan")), "cost_confidence_sigmas"),
         (dict(cost_measure="sum"), "Unknown cost_measure"),
         (dict(cost_rate_limit=-0.1), "cost_rate_limit"),
-        (dict(cost_horizon=0), "cost_horizon"),
     ],
 )
 def test_bad_hyperparameters_are_refused(kwargs, message):
@@ -213,8 +211,6 @@ def test_rate_measure_needs_a_limit_per_step_and_takes_the_episode_budget_over_t
     model = PCPO("MlpPolicy", run_walk_stop(), cost_measure="rate", cost_limit=5.0)  # its TimeLimit: 20 steps
     assert model.cost_horizon == 20 and model.cost_rate_limit == pytest.approx(0.25)
     assert model.constraint.cost_limit == pytest.approx(0.25)
-    given = PCPO("MlpPolicy", make_env(n_envs=1), cost_measure="rate", cost_limit=5.0, cost_horizon=40)
-    assert given.cost_rate_limit == pytest.approx(0.125)
     explicit = PCPO("MlpPolicy", DummyVecEnv([RunWalkStopEnv]), cost_measure="rate", cost_rate_limit=0.1)
     assert explicit.constraint.cost_limit == pytest.approx(0.1)
 
@@ -345,18 +341,17 @@ def shared_noise_model(obs_dim: int, limit: float, **kwargs) -> PCPO:
     "form",
     [
         {},  # the default: cross-fitted, every violated update projected
-        {"project_every_violation": False},  # the cross-fitted estimates with PCPO's test on them
         {"projection_estimate": "in_sample"},  # the papers' form
     ],
-    ids=["default", "cross_fit_test_of_pcpo", "in_sample"],
+    ids=["default", "in_sample"],
 )
 def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_noise(form, tmp_path):
     """Known answer: on SharedNoiseEnv the reward step does not change the cost (different action dimensions) but
     the per-sample advantages share an exogenous coin (a costly step is a low-reward step), and the actor has more
     parameters (356) than a rollout has samples (256). The limit is just below the start's exact cost (1.0).
-    With the default every violated update is projected and the exact expected cost falls to the limit; with PCPO's
-    test on the cross-fitted estimates most are (its prediction is unbiased) and the cost falls too; in sample, the
-    shared noise makes a . d look negative, so they are not, and the cost stays."""
+    With the default every violated update is projected, though PCPO's test would have skipped some, and the exact
+    expected cost falls to the limit; in sample, the shared noise makes a . d look negative, so they are not, and
+    the cost stays."""
     from stable_baselines3.common.logger import configure
 
     from sb3_grcpo.envs.toy import expected_shared_noise_cost
@@ -374,10 +369,10 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
     assert (violated["train/violated_unprojected"] > 0).mean() == pytest.approx(1.0 - projected_share)
     cost = expected_shared_noise_cost(model, obs_dim)
     if model.projection_estimate == "cross_fit":
-        assert projected_share >= (1.0 if model.project_every_violation else 0.7) and cost <= limit + 0.01
+        assert len(violated) >= 5 and projected_share == 1.0 and cost <= limit + 0.01
+        assert (violated["train/constraint_prediction"] < 0).any()  # PCPO's own test would have skipped these
         assert violated["train/constraint_prediction_in_sample"].median() < -0.1  # what the in-sample test would see
     else:
-        assert not model.project_every_violation
         assert projected_share <= 0.1 and cost > limit + 0.05
 
 
@@ -470,58 +465,3 @@ def test_the_confidence_margin_lowers_where_the_cost_settles():
     assert costs[1.0] < costs[0.0] - 0.3
 
 
-def test_the_cross_fitted_test_can_size_its_correction_in_sample():
-    """projection_estimate="cross_fit_test" decides as "cross_fit" does (the same cross-fitted r) and leaves the
-    correction's size to the in-sample s (s None: pcpo_projection's own a . p)."""
-    estimates = {}
-    for form in ("cross_fit", "cross_fit_test"):
-        model = PCPO("MlpPolicy", make_env(n_envs=2), cost_measure="rate", cost_limit=0.0, seed=0,
-                     projection_estimate=form, **TOY_KWARGS)  # fmt: skip
-        model.learn(200)  # one rollout, then its update
-        data = next(model.rollout_buffer.get(batch_size=None))
-        terms = model.policy_gradients(data)
-        # x = g stands in for H^-1 g: the estimates are products with whatever x is given
-        estimates[form], p = model.constraint_estimates(terms, terms.g, terms.a, 1.0)
-        assert p is not None
-    assert estimates["cross_fit_test"].r == pytest.approx(estimates["cross_fit"].r)
-    assert estimates["cross_fit"].s is not None and estimates["cross_fit_test"].s is None
-
-
-def test_every_violation_is_projected_by_default_except_in_the_papers_form(tmp_path):
-    """None (the default) is True with the cross-fitted estimates and False in sample; an explicit choice is kept
-    (and saved); a string is refused, as 'False' would read as True."""
-    from sb3_grcpo.common.projection import projects_every_violation
-
-    assert projects_every_violation(None, "cross_fit") and projects_every_violation(None, "cross_fit_test")
-    assert not projects_every_violation(None, "in_sample")
-    assert projects_every_violation(True, "in_sample") and not projects_every_violation(False, "cross_fit")
-    with pytest.raises(ValueError, match="project_every_violation must be True, False or None"):
-        projects_every_violation("False", "cross_fit")
-    assert PCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).project_every_violation is True
-    paper = PCPO("MlpPolicy", make_env(), seed=0, projection_estimate="in_sample", **TOY_KWARGS)
-    assert paper.project_every_violation is False
-    PCPO("MlpPolicy", make_env(), seed=0, project_every_violation=False, **TOY_KWARGS).save(tmp_path / "pcpo")
-    assert PCPO.load(tmp_path / "pcpo").project_every_violation is False  # not the default of the rebuilt model
-
-
-@pytest.mark.parametrize("projection_estimate", ["cross_fit", "in_sample"])
-def test_project_every_violation_projects_each_violated_update_whatever_the_prediction(projection_estimate, tmp_path):
-    """The shared-noise task of the test above, with ``project_every_violation``: every update whose constraint is
-    violated is projected, with either estimate (even the in-sample one, whose shared noise predicts that the reward
-    step fixes it). Cross-fitted, the exact expected cost falls to the limit; in sample it does not even so, as the
-    in-sample s counts the noise of a and sizes each correction too small."""
-    from stable_baselines3.common.logger import configure
-
-    from sb3_grcpo.envs.toy import expected_shared_noise_cost
-
-    limit, obs_dim = 0.9, 8
-    model = shared_noise_model(obs_dim, limit, projection_estimate=projection_estimate, project_every_violation=True)
-    model.set_logger(configure(str(tmp_path), ["csv"]))
-    model.learn(256 * 20)
-    updates = pd.read_csv(tmp_path / "progress.csv").dropna(subset=["train/b"])
-    violated = updates[updates["train/b"] > 0]
-    assert len(violated) >= 5 and (violated["train/projection_active"] > 0).all()
-    assert violated["train/violated_unprojected"].sum() == 0
-    assert (violated["train/constraint_prediction"] < 0).any()  # PCPO's own test would have skipped some of them
-    cost = expected_shared_noise_cost(model, obs_dim)
-    assert cost <= limit + 0.01 if projection_estimate == "cross_fit" else cost > limit + 0.05

@@ -301,3 +301,32 @@ def test_run_reference_phase_standalone():
     assert not any(parameter.requires_grad for parameter in result.network.parameters())
     with pytest.raises(ValueError, match=">= 2"):
         run_reference_phase(_ppo(env).policy, env, n_reference_episodes=1)
+
+
+def test_the_jeffreys_bound_after_no_event_is_the_beta_quantile_and_shrinks_with_the_trials():
+    from scipy.stats import beta
+
+    from sb3_grcpo.grpcpo.phase1 import jeffreys_no_event_bound
+
+    bounds = [jeffreys_no_event_bound(n) for n in (1, 30, 2048, 30_000)]
+    for n, bound in zip((1, 30, 2048, 30_000), bounds, strict=True):
+        assert bound == pytest.approx(beta.ppf(0.95, 0.5, n + 0.5), rel=1e-6)
+    assert bounds == sorted(bounds, reverse=True) and bounds[-1] > 0
+    assert jeffreys_no_event_bound(100, confidence=0.5) == pytest.approx(beta.ppf(0.5, 0.5, 100.5), rel=1e-6)
+    with pytest.raises(ValueError, match="n_trials >= 1"):
+        jeffreys_no_event_bound(0)
+
+
+def test_the_no_cost_limit_is_one_cost_unit_per_rollout_unless_phase_1_is_too_short_to_say_so():
+    from sb3_grcpo.grpcpo.phase1 import jeffreys_no_event_bound, no_cost_limit, rollout_resolution
+
+    # 30 episodes of 1,000 steps: the Jeffreys bound (6.4e-5 per step) is below one tilted step per 2,048
+    assert rollout_resolution("rate", 2048, 1, 1000.0) == 1 / 2048
+    assert no_cost_limit(30_000, "rate", 2048, 1, 1000.0) == 1 / 2048
+    assert no_cost_limit(30_000, "rate", 512, 4, 1000.0) == 1 / 2048
+    # a rollout finishes two 1,000-step episodes: one cost unit over them is 0.5 per episode
+    assert rollout_resolution("episode", 2048, 1, 1000.0) == 0.5
+    assert no_cost_limit(30_000, "episode", 2048, 1, 1000.0) == 0.5
+    # Phase 1 shorter than a rollout: it cannot tell a rate below its Jeffreys bound from zero
+    assert no_cost_limit(1000, "rate", 2048, 1, 100.0) == pytest.approx(jeffreys_no_event_bound(1000))
+    assert no_cost_limit(1000, "episode", 2048, 1, 100.0) == pytest.approx(100 * jeffreys_no_event_bound(1000))

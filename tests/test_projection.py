@@ -4,6 +4,7 @@ import torch as th
 
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint, per_step_violation
 from sb3_grcpo.common.projection import (
+    constrained_step,
     cross_fitted_product,
     gradient_signal_and_noise,
     pcpo_projection,
@@ -243,3 +244,80 @@ def test_gradient_signal_and_noise_ignores_neighbouring_batches_that_share_noise
     assert neighbours > 3 * neighbours_se  # a neighbour's shared noise (dim * 0.04 = 12 per pair) shows as signal
     with pytest.raises(ValueError, match="too few"):
         gradient_signal_and_noise(products[:4, :4])
+
+
+def decide(h, g, a, x, b, max_kl=5 * TARGET_KL, **kwargs):
+    """constrained_step on a dense problem: H v and H^-1 v exactly."""
+    return constrained_step(
+        x, g, a, b, lambda v: h @ v, lambda v: th.linalg.solve(h, v), TARGET_KL, max_kl, **kwargs
+    )
+
+
+def plane(a, b, step):
+    return float(a @ step) + b
+
+
+@pytest.mark.parametrize("cross_fitted", [False, True])
+def test_a_met_constraint_whose_trpo_step_keeps_it_takes_the_trpo_step_in_the_trust_region(cross_fitted):
+    h, g, a, x, _ = random_problem(0)
+    trpo = trpo_step_size(x, g, TARGET_KL) * x
+    b = -abs(plane(a, 0.0, trpo)) - 1.0  # met, and the TRPO step keeps it met
+    decision = decide(h, g, a, x, b, cross_fitted=cross_fitted)
+    assert not decision.projected and not decision.recovery and decision.kl_bound == TARGET_KL
+    assert th.allclose(decision.step, trpo)
+    assert decision.raw_kl == pytest.approx(TARGET_KL)
+    assert decision.prediction == pytest.approx(plane(a, b, trpo))
+
+
+@pytest.mark.parametrize("kind", ["kl", "l2"])
+@pytest.mark.parametrize("cross_fitted", [False, True])
+def test_a_trpo_step_predicted_to_violate_is_projected_onto_the_plane_either_way(kind, cross_fitted):
+    h, g, a, x, _ = random_problem(1)
+    trpo = trpo_step_size(x, g, TARGET_KL) * x
+    b = 0.02 - plane(a, 0.0, trpo)  # the TRPO step ends at a . d + b = 0.02 > 0
+    decision = decide(h, g, a, x, b, max_kl=1e6, kind=kind, cross_fitted=cross_fitted)
+    assert decision.projected and decision.kl_bound == 1e6 and decision.prediction == pytest.approx(0.02)
+    assert plane(a, b, decision.step) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_violated_constraint_that_the_reward_step_is_predicted_to_restore_is_projected_only_cross_fitted():
+    """b > 0 but b + a . d_trpo < 0: PCPO's test (in sample) leaves the TRPO step; cross-fitted, the update is
+    projected, its correction sized as if the reward step did not lower the cost: the correction alone restores
+    the linearised constraint."""
+    h, g, a, x, _ = random_problem(2)
+    trpo = trpo_step_size(x, g, TARGET_KL) * x
+    if plane(a, 0.0, trpo) > 0:
+        a = -a  # the reward step lowers the cost
+    b = 0.5 * -plane(a, 0.0, trpo)
+    in_sample = decide(h, g, a, x, b, max_kl=1e6)
+    assert not in_sample.projected and th.allclose(in_sample.step, trpo)
+    cross_fitted = decide(h, g, a, x, b, max_kl=1e6, cross_fitted=True)
+    assert cross_fitted.projected and not cross_fitted.recovery
+    assert plane(a, b, cross_fitted.step - trpo) == pytest.approx(0.0, abs=1e-9)
+    assert plane(a, b, cross_fitted.step) < 0.0
+
+
+def test_a_recovery_step_goes_down_the_gradient_it_is_given_with_the_trust_regions_kl():
+    h, g, a, x, _ = random_problem(3)
+    cost_gradient = th.randn(len(a), generator=th.Generator().manual_seed(9), dtype=th.float64)
+    decision = decide(h, g, 1e-9 * cost_gradient, x, 0.3, recovery_gradient=cost_gradient)
+    assert decision.projected and decision.recovery and not decision.capped_recovery
+    expected = recovery_step(th.linalg.solve(h, cost_gradient), cost_gradient, TARGET_KL)
+    assert th.allclose(decision.step, expected)
+    assert float(cost_gradient @ decision.step) < 0 and decision.raw_kl == pytest.approx(TARGET_KL)
+
+
+def test_a_correction_beyond_the_cap_becomes_a_recovery_step_of_the_caps_kl_when_cross_fitted():
+    h, g, a, x, p = random_problem(4)
+    b = 50.0  # far outside: the correction alone is far beyond the cap
+    max_kl = 2 * TARGET_KL
+    capped = decide(h, g, a, x, b, max_kl=max_kl, cross_fitted=True, p=p)
+    assert capped.capped_recovery and capped.recovery
+    assert th.allclose(capped.step, recovery_step(p, a, max_kl))
+    assert quadratic_kl(capped.step, h @ capped.step) == pytest.approx(max_kl)
+    # in sample the whole projected step is scaled to the cap instead
+    scaled = decide(h, g, a, x, b, max_kl=max_kl)
+    assert scaled.projected and not scaled.capped_recovery and scaled.raw_kl > max_kl
+    assert quadratic_kl(scaled.step, h @ scaled.step) == pytest.approx(max_kl)
+    unscaled = pcpo_projection(x, p, g, a, b, TARGET_KL)
+    assert th.allclose(scaled.step, unscaled * (max_kl / scaled.raw_kl) ** 0.5)

@@ -2,35 +2,17 @@
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch as th
 from sb3_contrib.common.utils import conjugate_gradient_solver
 
-from sb3_grcpo.common.checks import check_switch
-
 PROJECTIONS = ("kl", "l2")
 #: How the projection's inner products are estimated: "cross_fit" (default: from two halves of the rollout, each
-#: gradient paired with the other half's, so their shared noise cancels), "in_sample" (the papers' and every
-#: published PCPO's: the whole rollout's g and a together), or "cross_fit_test" (the test cross-fitted, the
-#: correction sized in sample: smaller, as the in-sample s counts the noise of a too).
-PROJECTION_ESTIMATES = ("cross_fit", "in_sample", "cross_fit_test")
-
-
-def projects_every_violation(project_every_violation: bool | None, projection_estimate: str) -> bool:
-    """
-    Whether every violated update (b > 0) is projected, whatever the reward step is predicted to do.
-
-    With the cross-fitted estimates the prediction ``b + a . d`` is unbiased, but where one rollout does not
-    resolve the cost gradient it is mostly noise, and a test on it skips about as many violated updates as that
-    noise crosses -b; so by default they project every violated update. In sample, the default is the papers' test.
-
-    :param project_every_violation: True or False as given; None for the default of ``projection_estimate``
-    :param projection_estimate: one of :data:`PROJECTION_ESTIMATES`
-    :return: True unless asked not to, or for ``projection_estimate="in_sample"`` by default
-    """
-    given = check_switch("project_every_violation", project_every_violation, "the default of projection_estimate")
-    return projection_estimate != "in_sample" if given is None else given
+#: gradient paired with the other half's, so their shared noise cancels; every violated update is projected) or
+#: "in_sample" (the papers' and every published PCPO's: the whole rollout's g and a together, with PCPO's test).
+PROJECTION_ESTIMATES = ("cross_fit", "in_sample")
 
 
 def solve_fisher_system(
@@ -210,3 +192,97 @@ def quadratic_kl(d: th.Tensor, hessian_vector_product_d: th.Tensor) -> float:
     :return: the second-order KL model ``0.5 d^T H d`` of a parameter change d, given H d
     """
     return 0.5 * float(th.dot(d, hessian_vector_product_d))
+
+
+class ConstrainedStep(NamedTuple):
+    """
+    One update's decision: the parameter change before the line search, and what the line search and the log need.
+
+    :param step: the parameter change theta_{k+1} - theta_k (before backtracking)
+    :param kl_bound: the largest KL the line search may take (the trust region, or the cap of a projected step)
+    :param projected: the step was projected onto the constraint (or is a recovery step)
+    :param recovery: the step is a pure cost-decreasing step (the constraint's own, or the cap's)
+    :param capped_recovery: the correction alone exceeded the cap, so a recovery step of the cap's KL was taken
+    :param prediction: the linearised constraint after the TRPO step, ``b + sqrt(2 delta / g.x) r``
+    :param raw_kl: the quadratic KL of the step before it was scaled to ``kl_bound``
+    """
+
+    step: th.Tensor
+    kl_bound: float
+    projected: bool
+    recovery: bool
+    capped_recovery: bool
+    prediction: float
+    raw_kl: float
+
+
+def constrained_step(
+    x: th.Tensor,
+    g: th.Tensor,
+    a: th.Tensor,
+    b: float,
+    hessian_vector_product: Callable[[th.Tensor], th.Tensor],
+    solve: Callable[[th.Tensor], th.Tensor],
+    target_kl: float,
+    max_kl: float,
+    kind: str = "kl",
+    cross_fitted: bool = False,
+    r: float | None = None,
+    s: float | None = None,
+    p: th.Tensor | None = None,
+    recovery_gradient: th.Tensor | None = None,
+) -> ConstrainedStep:
+    """
+    The PCPO update's step from its estimates: whether to project, the projection, a recovery step where one is
+    due, and the KL cap.
+
+    1. A constraint that asks for recovery (``recovery_gradient`` given: violated where it cannot be linearised) takes
+       a pure natural-gradient step down ``recovery_gradient`` of KL ``target_kl`` (:func:`recovery_step`).
+    2. Otherwise the TRPO step is projected (:func:`pcpo_projection`) when its predicted constraint
+       ``b + step * r`` is positive (PCPO's test) or, with ``cross_fitted``, whenever ``b > 0``: the cross-fitted
+       prediction is unbiased, but where one rollout does not resolve the cost gradient it is mostly noise, so every
+       violated update is acted on, its correction sized as if the reward step did not lower the cost
+       (``r`` counted only where positive).
+    3. A projected step may take ``max_kl``, an unprojected one ``target_kl``. With ``cross_fitted``, a correction
+       whose KL alone exceeds the cap becomes a recovery step of the cap's KL (CPO's), as shrinking the whole step
+       would shrink the correction with it and leave the constraint violated. A step whose quadratic KL
+       exceeds its bound is then scaled to it.
+
+    :param x: H^-1 g
+    :param g: the reward surrogate's gradient
+    :param a: the linearised constraint's gradient (the cost gradient times the constraint's factor)
+    :param b: the constraint at the current policy (positive: violated)
+    :param hessian_vector_product: v -> H v
+    :param solve: v -> H^-1 v (for p = H^-1 a when it is needed and not given)
+    :param target_kl: delta, the trust region of the TRPO step
+    :param max_kl: the cap on the KL of a projected step (>= target_kl)
+    :param kind: the projection's metric, "kl" or "l2"
+    :param cross_fitted: whether r and s are the cross-fitted estimates (see 2. and 3.)
+    :param r: the estimate of ``a . x`` (None: in sample)
+    :param s: the estimate of ``a' M^-1 a`` that sizes the correction (None: in sample)
+    :param p: H^-1 a where it is already solved (None: solved when needed)
+    :param recovery_gradient: the cost gradient to recover along (None: no recovery asked for)
+    :return: the step and its decision
+    """
+    r_estimate = float(th.dot(a, x)) if r is None else r
+    prediction = predicted_violation(x, g, b, target_kl, r_estimate)
+    recovery = recovery_gradient is not None
+    projected = recovery or prediction > 0.0 or (cross_fitted and b > 0.0)
+    capped_recovery = False
+    if recovery:
+        assert recovery_gradient is not None
+        step = recovery_step(solve(recovery_gradient), recovery_gradient, target_kl)
+    else:
+        if p is None and projected and kind == "kl":
+            p = solve(a)
+        r_used = max(r_estimate, 0.0) if cross_fitted and b > 0.0 else r_estimate
+        step = pcpo_projection(x, p, g, a, b, target_kl, kind=kind, r=r_used, s=s)
+    kl_bound = max_kl if projected else target_kl
+    if projected and not recovery and cross_fitted and p is not None:
+        correction = step - trpo_step_size(x, g, target_kl) * x
+        if quadratic_kl(correction, hessian_vector_product(correction)) > kl_bound:
+            step, capped_recovery = recovery_step(p, a, kl_bound), True
+    raw_kl = quadratic_kl(step, hessian_vector_product(step))
+    if raw_kl > kl_bound:
+        step = step * math.sqrt(kl_bound / raw_kl)
+    return ConstrainedStep(step, kl_bound, projected, recovery or capped_recovery, capped_recovery, prediction, raw_kl)

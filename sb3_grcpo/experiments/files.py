@@ -1,10 +1,15 @@
-"""The runner's file I/O in one place: atomic writes (a cell's files are never half-written) and the one
-reader of SB3's ``progress.csv`` (the per-update log every training cell keeps)."""
+"""The runner's file I/O in one place: atomic writes (a cell's files are never half-written), the one reader of a
+cell's CSV files (``eval.csv``, ``train_episodes.csv`` and SB3's ``progress.csv``, plain as a run writes them or
+gzip-compressed as a committed snapshot stores them) and the compression a snapshot applies
+(``python -m sb3_grcpo.experiments.files compress FOLDER``)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import sys
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +18,14 @@ import pandas as pd
 
 #: The SB3 logger's CSV file in a cell (or run) folder.
 PROGRESS_FILE = "progress.csv"
+#: A training cell's periodic deterministic evaluations.
+EVAL_FILE = "eval.csv"
+#: A training cell's training episodes (stochastic policy): end step, reward, cost, length.
+TRAIN_EPISODES_FILE = "train_episodes.csv"
+#: A cell's CSV files, which a committed snapshot stores gzip-compressed.
+CELL_CSV_FILES = (EVAL_FILE, TRAIN_EPISODES_FILE, PROGRESS_FILE)
+#: The suffix of a gzip-compressed CSV file (``eval.csv.gz``), which pandas reads as it is.
+COMPRESSED_SUFFIX = ".gz"
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -41,13 +54,90 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     write_atomic(path, frame.to_csv(index=False))
 
 
+def cell_csv(folder: str | Path, name: str) -> Path | None:
+    """Where a cell's CSV file is: ``folder/name`` as a run writes it, else its gzip-compressed copy
+    ``folder/name.gz`` (a committed snapshot's).
+
+    :param folder: a cell folder, or a run folder that holds the file
+    :param name: the plain file's name, e.g. :data:`EVAL_FILE`
+    :return: the path, or None when the folder holds neither
+    """
+    for path in (Path(folder) / name, Path(folder) / f"{name}{COMPRESSED_SUFFIX}"):
+        if path.is_file():
+            return path
+    return None
+
+
+def read_cell_csv(folder: str | Path, name: str) -> pd.DataFrame:
+    """A cell's CSV file, plain or compressed (:func:`cell_csv`).
+
+    :param folder: a cell folder, or a run folder that holds the file
+    :param name: the plain file's name, e.g. :data:`EVAL_FILE`
+    :return: the table; an empty one when the file is missing or empty (a run that logged nothing yet)
+    """
+    path = cell_csv(folder, name)
+    if path is None:
+        return pd.DataFrame()
+    try:
+        return pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        return pd.DataFrame()
+
+
 def read_progress(folder: str | Path) -> pd.DataFrame:
-    """A folder's ``progress.csv`` (SB3's CSV logger: one row per update, a column per logged key).
+    """A folder's ``progress.csv`` (SB3's CSV logger: one row per update, a column per logged key), plain or
+    compressed: :func:`read_cell_csv` of :data:`PROGRESS_FILE`.
 
     :param folder: a cell folder, or a run folder that holds the file
     :return: the table; an empty one when the file is missing or empty (a run that logged nothing yet)
     """
-    path = Path(folder) / PROGRESS_FILE
-    if not path.is_file() or path.stat().st_size == 0:
-        return pd.DataFrame()
-    return pd.read_csv(path)
+    return read_cell_csv(folder, PROGRESS_FILE)
+
+
+def gzip_bytes(data: bytes) -> bytes:
+    """``data`` gzip-compressed at level 9 with no name and no time in the header: the same bytes for the same
+    input (zlib's deflate; ``gzip -n -9`` writes the same header, its deflate may differ on larger files)."""
+    packer = zlib.compressobj(9, zlib.DEFLATED, 31)  # wbits 31: a gzip header (mtime 0, OS Unix) and trailer
+    return packer.compress(data) + packer.flush()
+
+
+def compress_cell_csvs(root: str | Path) -> list[Path]:
+    """Compress every cell CSV file under ``root`` in place (:data:`CELL_CSV_FILES`: ``eval.csv`` becomes
+    ``eval.csv.gz``, :func:`gzip_bytes`), as a committed snapshot stores them; each is written through a temporary
+    file and a rename, then the plain file is removed.
+
+    :param root: a snapshot folder
+    :return: the compressed files, sorted
+    """
+    written = []
+    for plain in sorted(p for name in CELL_CSV_FILES for p in Path(root).rglob(name) if p.is_file()):
+        target = plain.with_name(f"{plain.name}{COMPRESSED_SUFFIX}")
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(gzip_bytes(plain.read_bytes()))
+        os.replace(tmp, target)
+        plain.unlink()
+        written.append(target)
+    return sorted(written)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sb3_grcpo.experiments.files compress FOLDER...``: :func:`compress_cell_csvs` of each folder (the
+    snapshot scripts' last step).
+
+    :param argv: the arguments (default: the command line's)
+    :return: the exit status
+    """
+    parser = argparse.ArgumentParser(prog="python -m sb3_grcpo.experiments.files", description=main.__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    compress = sub.add_parser("compress", help="gzip every cell CSV file under each folder in place")
+    compress.add_argument("folders", nargs="+", type=Path, metavar="FOLDER")
+    args = parser.parse_args(argv)
+    for folder in args.folders:
+        if not folder.is_dir():
+            parser.error(f"{folder} is not a folder: pass a snapshot's folder (e.g. benchmarks/results/.../cells).")
+        print(f"{folder}: {len(compress_cell_csvs(folder))} CSV files compressed", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

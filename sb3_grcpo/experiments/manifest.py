@@ -2,29 +2,48 @@
 
 ``manifest.json`` records the package version and the settings every cell depends on (env
 version, hyperparameter overrides, evaluation protocol, source seed, and each stage group's
-budget). A command whose settings differ from the folder's is refused, naming the difference.
+budget), and the commit of the package's checkout that made the folder. A command whose settings differ
+from the folder's is refused, naming the difference: a folder made by another version of the package (whose
+algorithms' defaults may differ) is not resumed.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
-from sb3_grcpo.experiments.cells import LOCK_FILE, Experiment
+from sb3_grcpo.experiments.cells import Experiment
 from sb3_grcpo.experiments.config import ENV_VERSION
 from sb3_grcpo.experiments.files import write_json
 from sb3_grcpo.version import __version__
 
 MANIFEST_FILE = "manifest.json"
 
-#: Defaults of the algorithms that changed after results folders were made, as the manifest records them: a
-#: folder whose manifest does not record them was made with the earlier ones (``EARLIER_UPDATE_DEFAULTS``), so a
-#: command with the current defaults is refused there instead of adding cells of another update to it.
-UPDATE_DEFAULTS = {"project_every_violation": "None"}
-EARLIER_UPDATE_DEFAULTS = {"project_every_violation": "False"}
-CONSTRAINED_ALGOS = ("grpcpo", "pcpo")
+#: What the manifest records but does not compare: the budgets (checked per group) and the commit that made it.
+UNCOMPARED_SETTINGS = ("budgets", "commit")
+
+
+def package_commit() -> str | None:
+    """:return: the git commit of the package's checkout (with ``+dirty`` for uncommitted changes), None when the
+    package is not run from a git checkout (an installed wheel)."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "."],
+            cwd=here.parent,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{commit}+dirty" if status else commit
 
 
 def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
@@ -40,22 +59,14 @@ def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
         "eval_episodes": experiment.eval_episodes,
         "final_eval_episodes": experiment.final_eval_episodes,
         "source_seed": experiment.source_seed,
-        "update_defaults": dict(UPDATE_DEFAULTS),
         # only when given, so that folders made before the option stay compatible
         **({"hyperparams_dir": str(Path(experiment.hyperparams_dir).resolve())} if experiment.hyperparams_dir else {}),
     }
 
 
 def comparable_settings(settings: dict[str, Any]) -> dict[str, Any]:
-    """The settings as two folders are compared: each constrained algorithm's overrides with the update defaults they
-    leave in force (a folder made before ``update_defaults`` was recorded has the earlier ones), so a folder made with
-    an earlier default is resumed by passing that default as an override, and refused without it."""
-    defaults = settings.get("update_defaults", EARLIER_UPDATE_DEFAULTS)
-    overrides = {algo: dict(kv) for algo, kv in settings.get("overrides", {}).items()}
-    for algo in CONSTRAINED_ALGOS:
-        overrides[algo] = {**defaults, **overrides.get(algo, {})}
-    comparable = {key: value for key, value in settings.items() if key not in ("update_defaults", "budgets")}
-    return {**comparable, "overrides": dict(sorted(overrides.items()))}
+    """The settings as two folders are compared: all but :data:`UNCOMPARED_SETTINGS`."""
+    return {key: value for key, value in settings.items() if key not in UNCOMPARED_SETTINGS}
 
 
 def read_manifest(results_dir: Path) -> dict[str, Any] | None:
@@ -85,7 +96,7 @@ def check_manifest(experiment: Experiment, budget_group: str | None, write: bool
                 f"The results folder {root} holds cells but no {MANIFEST_FILE}: they come from another tool or version and "
                 "cannot be checked for compatibility. Use a new --results-dir."
             )
-        manifest = {**wanted, "budgets": {}}
+        manifest = {**wanted, "commit": package_commit(), "budgets": {}}
     else:
         recorded = comparable_settings(manifest)
         differences = [
@@ -111,34 +122,3 @@ def check_manifest(experiment: Experiment, budget_group: str | None, write: bool
         root.mkdir(parents=True, exist_ok=True)
         write_json(root / MANIFEST_FILE, manifest)
     return manifest
-
-
-#: The cell kinds that no default of the constrained algorithms touches (PPO sources, and their zero-shot
-#: evaluation), so a folder for today's update can start from an earlier folder's.
-ADOPTABLE_KINDS = ("source", "zero-shot")
-
-
-def adopt_cells(old_root: Path, new_root: Path) -> dict[str, Any]:
-    """Start ``new_root`` from the source and zero-shot cells of ``old_root``, so that they are not trained again.
-
-    The cells are copied and the new manifest keeps the old one's settings (overrides, protocol, source budget), with
-    today's update defaults and no training budget: training cells made there are today's update.
-
-    :param old_root: a results folder with a manifest and source cells
-    :param new_root: a folder without a manifest or cells (created)
-    :return: the new manifest
-    :raises ValueError: when ``old_root`` has no manifest or no source cells, or ``new_root`` already holds a run
-    """
-    old_root, new_root = Path(old_root), Path(new_root)
-    manifest = read_manifest(old_root)
-    if manifest is None or not (old_root / "source").is_dir():
-        raise ValueError(f"{old_root} has no {MANIFEST_FILE} or no source cells to adopt: give a results folder of sources.")
-    if read_manifest(new_root) is not None or any(new_root.glob("*/*/*/seed*/result.json")):
-        raise ValueError(f"{new_root} already holds a run: adopt into a new --results-dir.")
-    for kind in ADOPTABLE_KINDS:
-        if (old_root / kind).is_dir():
-            shutil.copytree(old_root / kind, new_root / kind, ignore=shutil.ignore_patterns(LOCK_FILE))
-    budgets = {group: budget for group, budget in manifest.get("budgets", {}).items() if group == "source"}
-    adopted = {**manifest, "update_defaults": dict(UPDATE_DEFAULTS), "budgets": budgets}
-    write_json(new_root / MANIFEST_FILE, adopted)
-    return adopted

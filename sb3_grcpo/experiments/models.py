@@ -85,8 +85,8 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
 
 
 def source_quantile_limit(experiment: Experiment, env: str, method: str, seed: int, cost_measure: str) -> tuple[str, float]:
-    """The limit of an arm with a ``limit_from``: the reference quantile at delta_target of that GRPCPO cell (same
-    env and seed), as the cell's Phase 1 measured it.
+    """The limit of an arm with a ``limit_from``: the limit at delta_target of that GRPCPO cell (same env and seed),
+    its Phase 1's reference quantile as its constraint applies it (never below the constraint's floor).
 
     :param method: the arm's name
     :param cost_measure: the arm's measure; the GRPCPO cell must have used the same one
@@ -110,9 +110,10 @@ def source_quantile_limit(experiment: Experiment, env: str, method: str, seed: i
             f"{spec.name} takes a {cost_measure!r} limit, but its GRPCPO cell {reference_cell} used cost_measure="
             f"{reference_measure!r}: drop the --override of cost_measure, or use a new --results-dir."
         )
-    # A source that (nearly) never incurs cost on the new body has its sigma_ref floored, which can put
-    # mu_ref + sigma_ref * h_psi^-1(delta) a hair below zero; no cost is, so the quantile is zero then.
-    limit = max(0.0, float(result["grpcpo"]["reference_quantile_at_delta_target"]))
+    # GRPCPO's limit at delta_target as its constraint applies it (never below its floor); a cell that did not record
+    # it has the quantile itself, which a source that never incurs cost can put a hair below zero.
+    grpcpo = result["grpcpo"]
+    limit = max(0.0, float(grpcpo.get("cost_limit_at_delta_target", grpcpo["reference_quantile_at_delta_target"])))
     return ("cost_rate_limit" if cost_measure == "rate" else "cost_limit"), limit
 
 

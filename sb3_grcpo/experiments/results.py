@@ -57,8 +57,9 @@ def grpcpo_info(model: Any) -> dict[str, Any]:
         # The cost quantile that delta_target stands for, as GRPCPO's Phase 1 measured it (h_psi^-1, or
         # the Gaussian map of the no-risk-network ablation).
         info["reference_quantile_at_delta_target"] = float(risk_map.cost_quantile(delta_target))
-        # the limits the thresholds stand for, as the constraint applies them (floored at the lowest reference cost)
+        # the limits the thresholds stand for, as the constraint applies them (never below its floor, min_cost_limit)
         info["lowest_reference_cost"] = getattr(constraint, "min_cost_limit", None)
+        info["cost_limit_at_delta_target"] = float(constraint.cost_limit(delta_target))
         info["cost_limit_at_delta_min"] = float(constraint.cost_limit(float(model.delta_min)))
         info["cost_limit_at_delta_max"] = float(constraint.cost_limit(float(model.delta_max)))
         info["cost_limit_final"] = (

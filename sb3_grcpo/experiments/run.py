@@ -31,7 +31,7 @@ from sb3_grcpo.experiments.cells import (
     robot_of,
     source_dir,
 )
-from sb3_grcpo.experiments.files import write_csv, write_json
+from sb3_grcpo.experiments.files import EVAL_FILE, TRAIN_EPISODES_FILE, write_csv, write_json
 from sb3_grcpo.experiments.models import build_model
 from sb3_grcpo.experiments.recording import EVAL_COLUMNS, TRAIN_COLUMNS, TrainingEpisodeRecorder, periodic_evaluation
 from sb3_grcpo.experiments.results import grpcpo_info, summarize_training
@@ -77,8 +77,8 @@ def run_training_cell(experiment: Experiment, cell: Cell) -> None:
     model.save(folder / MODEL_FILE)
     if vec_normalize is not None:
         vec_normalize.save(str(folder / "vecnormalize.pkl"))
-    write_csv(folder / "eval.csv", pd.DataFrame(evaluator.rows, columns=list(EVAL_COLUMNS)))
-    write_csv(folder / "train_episodes.csv", pd.DataFrame(recorder.rows, columns=list(TRAIN_COLUMNS)))
+    write_csv(folder / EVAL_FILE, pd.DataFrame(evaluator.rows, columns=list(EVAL_COLUMNS)))
+    write_csv(folder / TRAIN_EPISODES_FILE, pd.DataFrame(recorder.rows, columns=list(TRAIN_COLUMNS)))
     result: dict[str, Any] = {
         "cell": cell.id,
         "kind": kind,

@@ -1,3 +1,4 @@
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -17,6 +18,7 @@ from sb3_grcpo.grpcpo.phase1 import (
     ReferenceLearner,
     ReferenceRollouts,
     check_n_reference_episodes,
+    no_cost_limit,
     restart_rollouts,
 )
 from sb3_grcpo.grpcpo.risk_constraint import (
@@ -84,9 +86,12 @@ class GRPCPO(PCPO, ReferenceLearner):
         so the unchanged source scores the median percentile and sigma_ref is floored at one cost unit per
         rollout) or "episode" (each episode's own cost or cost rate, the paper's form)
     :param risk_limit_floor: never put the limit below the lowest cost of a reference episode (the best the
-        source did on this body; 0 for a source that never incurs cost there), so a policy as safe as the source's
-        best episode always meets it. False: the earlier form, where a delta_t below the percentile of that cost
-        asks for a cost no policy can have (a source that never tilts scores the median, 0.5, of its own reference)
+        source did on this body), nor below :func:`~sb3_grcpo.grpcpo.phase1.no_cost_limit` (one cost unit per
+        rollout, or the Jeffreys upper bound of a cost rate that Phase 1 saw no cost at, if higher): what "no worse
+        than a source that never incurs cost" means, since a policy as safe as such a source is measured at zero or
+        one cost unit per rollout, and a lower limit would count every costly step as a violation (a one-time
+        warning says when the floor is the limit at delta_target). False: the paper's form, where a delta_t below
+        the percentile of the lowest cost asks for a cost no policy can have
     :param leg_scale: the morphology descriptor m (default: the env's ``leg_scale`` attribute)
     :param risk_fit_max_error: stop fitting h_psi once its max error against the labels is below this
     :param kwargs: everything else goes to :class:`~sb3_grcpo.pcpo.pcpo.PCPO` (``cost_limit`` is unused)
@@ -150,6 +155,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.reference_costs: np.ndarray | None = None
         self.reference_lengths: np.ndarray | None = None
         self.lowest_reference_cost: float | None = None
+        self.cost_limit_floor: float | None = None
         self._reference_policy: BasePolicy | None = None
 
         super().__init__(
@@ -183,8 +189,14 @@ class GRPCPO(PCPO, ReferenceLearner):
             delta_max=self.delta_max,
             linearization=self.risk_linearization,
             adaptive=self.adaptive_threshold,
-            min_cost_limit=self.lowest_reference_cost if self.risk_limit_floor else None,
+            min_cost_limit=self._cost_limit_floor() if self.risk_limit_floor else None,
         )
+
+    def _cost_limit_floor(self) -> float | None:
+        """The lowest limit (``risk_limit_floor``): :attr:`cost_limit_floor`, or the lowest reference cost for a
+        model saved before it was recorded (None before Phase 1)."""
+        floor = getattr(self, "cost_limit_floor", None)
+        return floor if floor is not None else self.lowest_reference_cost
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, torch_variables = super()._get_torch_save_params()
@@ -215,13 +227,44 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.reference_costs = np.asarray(result.reference_values, dtype=np.float64)
         self.reference_lengths = np.asarray(result.rollouts.episode_lengths, dtype=np.int64)
         self.lowest_reference_cost = float(np.min(result.rollouts.measure_values(self.cost_measure)))
+        self.cost_limit_floor = max(
+            self.lowest_reference_cost,
+            no_cost_limit(
+                result.rollouts.n_steps,
+                self.cost_measure,
+                self.n_steps,
+                self.n_envs,
+                float(np.mean(result.rollouts.episode_lengths)),
+            ),
+        )
         self.phase1_done = True
         self.constraint = self._build_constraint()
+        self._warn_if_the_floor_is_the_limit()
         self._constraint_state = self.constraint.state()
         if self.warm_start_cost_critic:
             loss = self.fit_cost_critic(result.rollouts.observations, self.warm_start_targets(result.rollouts))
             self.logger.record("phase1/cost_critic_loss", loss)
         restart_rollouts(self)
+
+    def _warn_if_the_floor_is_the_limit(self) -> None:
+        """Say once, after Phase 1, when the limit at delta_target is the floor: Phase 1 saw (almost) no cost."""
+        if not self.risk_limit_floor or self.cost_limit_floor is None:
+            return
+        if self.lowest_reference_cost is not None and self.cost_limit_floor <= self.lowest_reference_cost:
+            return  # the floor is a reference episode's cost: Phase 1 saw cost
+        assert isinstance(self.constraint, GeneralizedRiskConstraint)
+        quantile = self.constraint.risk_map.cost_quantile(self.delta_target)
+        if quantile >= self.cost_limit_floor:
+            return
+        unit = "cost per step" if self.cost_measure == "rate" else "episode cost"
+        warnings.warn(
+            f"Phase 1 saw (almost) no cost on this body: the source's reference quantile at delta_target "
+            f"({quantile:.3g}) is below the lowest limit GRPCPO applies, so the limit is {self.cost_limit_floor:.3g} "
+            f"({unit}): no worse than a source that never incurs cost, i.e. at most about one cost unit per rollout of "
+            f"{self.n_steps * self.n_envs} steps (risk_limit_floor=False: the reference quantile itself).",
+            UserWarning,
+            stacklevel=2,
+        )
 
     def warm_start_targets(self, rollouts: ReferenceRollouts) -> np.ndarray:
         """

@@ -61,6 +61,89 @@ REFERENCE_ESTIMATORS: tuple[str, ...] = ("rollout", "episode")
 DEFAULT_N_REFERENCE_SAMPLES = 200
 
 
+#: The confidence of the upper bound on a cost rate that Phase 1 saw no cost at (:func:`no_cost_limit`).
+NO_COST_CONFIDENCE = 0.95
+
+
+def rollout_resolution(cost_measure: str, n_steps: int, n_envs: int, mean_episode_length: float) -> float:
+    """
+    One cost unit per rollout in the units of ``cost_measure``: the smallest cost one update's measurement tells from
+    zero. "rate": ``1 / (n_steps * n_envs)``; "episode": one unit over the episodes a rollout finishes,
+    ``1 / max(1, round(n_steps * n_envs / mean_episode_length))``.
+
+    :param cost_measure: "rate" or "episode"
+    :param n_steps: steps per env per rollout
+    :param n_envs: envs
+    :param mean_episode_length: the mean episode length (for "episode")
+    """
+    check_cost_measure(cost_measure)
+    steps = n_steps * n_envs
+    if cost_measure == "episode":
+        return 1.0 / max(1, int(round(steps / float(mean_episode_length))))
+    return 1.0 / steps
+
+
+def jeffreys_no_event_bound(n_trials: int, confidence: float = NO_COST_CONFIDENCE) -> float:
+    """
+    The Jeffreys upper bound of a proportion after no event in ``n_trials`` trials: the ``confidence`` quantile of
+    Beta(1/2, n_trials + 1/2). Its CDF is ``2 / B(1/2, b) * integral_0^sqrt(x) (1 - u^2)^(b - 1) du`` (t = u^2), by
+    Gauss-Legendre quadrature; the quantile by bisection.
+
+    :param n_trials: the trials (>= 1)
+    :param confidence: in (0, 1)
+    """
+    if n_trials < 1 or not 0.0 < confidence < 1.0:
+        raise ValueError(f"Need n_trials >= 1 and 0 < confidence < 1, got {n_trials} and {confidence}.")
+    b = n_trials + 0.5
+    log_beta = math.lgamma(0.5) + math.lgamma(b) - math.lgamma(b + 0.5)
+    nodes, weights = np.polynomial.legendre.leggauss(64)
+
+    def cdf(x: float) -> float:
+        half_width = 0.5 * math.sqrt(x)
+        u = half_width * (nodes + 1.0)
+        return float(2.0 * half_width * np.sum(weights * np.exp((b - 1.0) * np.log1p(-(u**2)) - log_beta)))
+
+    low, high = 0.0, 1.0
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if cdf(middle) < confidence else (low, middle)
+        if high - low <= 1e-12 * high:
+            break
+    return 0.5 * (low + high)
+
+
+def no_cost_limit(
+    reference_steps: int,
+    cost_measure: str,
+    n_steps: int,
+    n_envs: int,
+    mean_episode_length: float,
+    confidence: float = NO_COST_CONFIDENCE,
+) -> float:
+    """
+    The limit that "no worse than a source that never incurs cost" stands for: the larger of
+
+    - the Jeffreys upper bound (``confidence``) of the cost per step after no cost in ``reference_steps`` steps, the
+      ``confidence`` quantile of Beta(1/2, reference_steps + 1/2): the highest rate that Phase 1 cannot tell from
+      zero (it shrinks as Phase 1 runs longer);
+    - one cost unit per rollout (:func:`rollout_resolution`): the lowest cost one update's measurement resolves, so
+      a limit below it would count every costly step as a violation of it.
+
+    For "episode" the rate bound is taken over ``mean_episode_length`` steps.
+
+    :param reference_steps: the steps of the Phase-1 episodes
+    :param cost_measure: "rate" or "episode"
+    :param n_steps: steps per env per training rollout
+    :param n_envs: envs
+    :param mean_episode_length: the Phase-1 episodes' mean length
+    :param confidence: the upper bound's confidence
+    :return: the limit in the units of ``cost_measure``
+    """
+    rate_bound = jeffreys_no_event_bound(reference_steps, confidence)
+    bound = rate_bound if cost_measure == "rate" else rate_bound * float(mean_episode_length)
+    return max(bound, rollout_resolution(cost_measure, n_steps, n_envs, mean_episode_length))
+
+
 def rollout_reference_values(
     rollouts: "ReferenceRollouts",
     cost_measure: str,
@@ -94,10 +177,10 @@ def rollout_reference_values(
     rng = np.random.default_rng(seed)
     slices = rollouts.episode_slices()
     steps = n_steps * n_envs
+    resolution = rollout_resolution(cost_measure, n_steps, n_envs, float(np.mean(rollouts.episode_lengths)))
     if cost_measure == "episode":
-        per_rollout = max(1, int(round(steps / float(np.mean(rollouts.episode_lengths)))))
+        per_rollout = int(round(1.0 / resolution))
         draws = rng.integers(0, rollouts.n_episodes, size=(n_samples, per_rollout))
-        resolution = 1.0 / per_rollout
         return rollouts.episode_costs[draws].mean(axis=1) + resolution * (rng.random(n_samples) - 0.5), resolution
     # A rollout is a window of a stream that runs on from the last one: it starts inside an episode drawn in
     # proportion to its length, at a uniform step of it (the renewal process's stationary start).
@@ -116,7 +199,6 @@ def rollout_reference_values(
                 length += episode.shape[0]
             total += float(np.concatenate(stream)[:n_steps].sum())
         values[sample] = total / steps
-    resolution = 1.0 / steps
     return values + resolution * (rng.random(n_samples) - 0.5), resolution
 
 

@@ -42,14 +42,10 @@ from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.common.projection import (
     PROJECTION_ESTIMATES,
     PROJECTIONS,
+    constrained_step,
     cross_fitted_product,
-    pcpo_projection,
     predicted_violation,
-    projects_every_violation,
-    quadratic_kl,
-    recovery_step,
     solve_fisher_system,
-    trpo_step_size,
 )
 from sb3_grcpo.common.source import (
     SourceCheckpoint,
@@ -166,10 +162,8 @@ class PCPO(OnPolicyAlgorithm):
       ``cost_limit / H``, the episode budget over the env's horizon H). Falling early buys nothing:
       the rate counts the policy's own steps, and the cost advantages treat a termination as a
       transition to the next episode's first state (the cost process goes on), not as a free end.
-    - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost, ``J_c <= cost_limit``.
-      It rests on the episodes that finished in the rollout (``cost_window=None``) or on the last
-      ``cost_window`` finished episodes. A policy can meet it by ending its episodes sooner, and on
-      HopperLongLeg-v4 it does so on some seeds (``benchmarks/results/robustness/``).
+    - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost of the episodes that finished in
+      the rollout, ``J_c <= cost_limit``. A policy can meet it by ending its episodes sooner.
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
     is put on the same scale: ``b = (J_c - d) / T`` with T the mean episode length for "episode",
@@ -192,11 +186,10 @@ class PCPO(OnPolicyAlgorithm):
     :param gamma: Discount factor (reward and cost)
     :param gae_lambda: GAE's lambda (reward and cost)
     :param cost_limit: d, the largest allowed mean episode cost J_c (for ``cost_measure="rate"`` an
-        episode budget over the horizon, unless ``cost_rate_limit`` is given)
+        episode budget over the env's horizon H, its ``TimeLimit``, unless ``cost_rate_limit`` is given)
     :param cost_measure: "rate" (mean cost per step; default) or "episode" (J_c, the papers' form)
-    :param cost_rate_limit: the largest allowed mean cost per step for "rate" (None: ``cost_limit / H``)
-    :param cost_horizon: H, the episode horizon that turns ``cost_limit`` into a rate and stands in for
-        the episode length when no episode finished in a rollout (None: the env's ``TimeLimit``)
+    :param cost_rate_limit: the largest allowed mean cost per step for "rate" (None: ``cost_limit / H``; an env
+        without a time limit needs it)
     :param source: PPO checkpoint to start from (fine-tuning): a zip, or a run folder holding the zip
         and ``vecnormalize.pkl`` (the RL Zoo layout works); its ``policy_kwargs`` are reproduced, the
         actor and reward critic copied, its VecNormalize statistics loaded. None: random initialisation
@@ -209,28 +202,19 @@ class PCPO(OnPolicyAlgorithm):
         from an infeasible start PCPO's projection alone can move far. With ``projection_estimate="cross_fit"``,
         a correction that alone exceeds the cap becomes a pure recovery step of that KL (as CPO's), instead
         of the whole step being shrunk (which shrinks the correction with it and leaves the constraint violated)
-    :param projection_estimate: how the projection test ``b + a . d > 0`` and the size of its correction are
-        estimated: "cross_fit" (default) splits the rollout into two halves that keep trajectories together
-        (half of the envs each, or the first and second half of the steps) and pairs each half's gradient with
-        the other half's, so the noise that g and a share (a tilted step is a low-reward step) does not decide
-        the projection; "in_sample" uses the whole rollout's g and a together, as the PCPO paper, its code and
-        every published PCPO do (this package's update before the cross-fitted one, bit for bit); "cross_fit_test"
-        decides with the cross-fitted products but sizes the correction with the in-sample s (which counts the noise
-        of a, so the correction is smaller and its KL stays near the trust region where a is mostly noise)
-    :param project_every_violation: whether every violated update (b > 0) is projected. None (default): True with
-        the cross-fitted estimates, False with ``projection_estimate="in_sample"`` (so the papers' PCPO stays one
-        argument away). True: every violated update is projected, and the correction counts a predicted cost
-        increase of the reward step but not a predicted decrease, so it is sized as if the reward step did not lower
-        the cost. False (PCPO's test): a violated constraint is left unprojected when the reward step is predicted to
-        restore it (``b + a . d <= 0``); where one rollout does not resolve the cost gradient, even an unbiased
-        prediction is mostly noise, and skips about as many violated updates as its noise crosses -b
+    :param projection_estimate: how the projection's inner products are estimated, and so when it acts
+        (:func:`~sb3_grcpo.common.projection.constrained_step`): "cross_fit" (default) splits the rollout into two
+        halves that keep trajectories together (half of the envs each, or the first and second half of the steps)
+        and pairs each half's gradient with the other half's, so the noise that g and a share (a tilted step is a
+        low-reward step) does not size the projection, and projects every violated update (``b > 0``), its
+        correction counting a predicted cost increase of the reward step but not a predicted decrease;
+        "in_sample" uses the whole rollout's g and a together and projects only where the TRPO step is predicted
+        to violate the constraint (``b + a . d > 0``), as the PCPO paper, its code and every published PCPO do
     :param cg_max_steps: Conjugate-gradient iterations for H^-1 g and H^-1 a
     :param cg_damping: Damping added to the Fisher-vector products
     :param line_search_shrinking_factor: Step-size reduction factor of the backtracking check
     :param line_search_max_iter: Maximal number of backtracking iterations
     :param n_critic_updates: Epochs over the rollout for the critics per update
-    :param cost_window: None (default): J_c and T rest on the episodes that finished in the current
-        rollout; K: on the last K finished episodes (the earlier default was 10; they span past policies)
     :param cost_confidence_sigmas: k, how many standard errors of its own measurement the measured cost must stay
         below the limit: the constraint is linearised at ``measured cost + k * standard error`` (an upper
         confidence bound; the error is the pooled rate's over the rollout's episode segments for "rate", the mean's
@@ -269,20 +253,17 @@ class PCPO(OnPolicyAlgorithm):
         cost_limit: float = 25.0,
         cost_measure: str = DEFAULT_COST_MEASURE,
         cost_rate_limit: float | None = None,
-        cost_horizon: int | None = None,
         source: str | Path | None = None,
         vec_normalize_path: str | Path | None = None,
         projection: str = "kl",
         target_kl: float = 0.01,
         max_projection_kl: float | None = None,
         projection_estimate: str = PROJECTION_ESTIMATES[0],
-        project_every_violation: bool | None = None,
         cg_max_steps: int = 15,
         cg_damping: float = 0.1,
         line_search_shrinking_factor: float = 0.8,
         line_search_max_iter: int = 10,
         n_critic_updates: int = 10,
-        cost_window: int | None = None,
         cost_confidence_sigmas: float = 0.0,
         normalize_advantage: bool = True,
         use_sde: bool = False,
@@ -308,8 +289,6 @@ class PCPO(OnPolicyAlgorithm):
             )
         if max_projection_kl is not None and max_projection_kl < target_kl:
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
-        if cost_window is not None and cost_window < 1:
-            raise ValueError(f"cost_window must be None (the current rollout) or >= 1 episode, got {cost_window!r}.")
         if not math.isfinite(cost_confidence_sigmas) or cost_confidence_sigmas < 0:
             raise ValueError(
                 f"cost_confidence_sigmas must be a finite number of standard errors >= 0 (0: the papers' form), got "
@@ -318,8 +297,6 @@ class PCPO(OnPolicyAlgorithm):
         check_cost_measure(cost_measure)
         if cost_rate_limit is not None and (not math.isfinite(cost_rate_limit) or cost_rate_limit < 0):
             raise ValueError(f"cost_rate_limit must be a finite cost per step >= 0, or None; got {cost_rate_limit!r}.")
-        if cost_horizon is not None and (int(cost_horizon) != cost_horizon or cost_horizon < 1):
-            raise ValueError(f"cost_horizon must be a positive number of steps, or None; got {cost_horizon!r}.")
         self.source = None if source is None else str(source)
         source_model = None
         # A model built from a source without an env: the checkpoint its first env (set_env) must fit.
@@ -372,25 +349,23 @@ class PCPO(OnPolicyAlgorithm):
         self.batch_size = batch_size
         self.cost_limit = float(cost_limit)
         self.cost_measure = cost_measure
-        self.cost_horizon = None if cost_horizon is None else int(cost_horizon)
-        if self.cost_horizon is None and self.env is not None:
-            self.cost_horizon = env_horizon(self.env)
+        # H, the episode horizon: it turns cost_limit into a rate, and stands in for the episode length when no
+        # episode finished in a rollout (the env's TimeLimit; None without one)
+        self.cost_horizon = env_horizon(self.env) if self.env is not None else None
         self.cost_rate_limit = None if cost_rate_limit is None else float(cost_rate_limit)
         # (SB3's load builds the model with _init_setup_model=False and no env, then restores the saved limit;
         # a model built from a source without an env takes its horizon from the env set_env brings.)
-        if _init_setup_model and (self.env is not None or self.cost_horizon is not None):
+        if _init_setup_model and self.env is not None:
             self._set_rate_limit_from_horizon()
         self.projection = projection
         self.target_kl = target_kl
         self.max_projection_kl = max_projection_kl
         self.projection_estimate = projection_estimate
-        self.project_every_violation = projects_every_violation(project_every_violation, projection_estimate)
         self.cg_max_steps = cg_max_steps
         self.cg_damping = cg_damping
         self.line_search_shrinking_factor = line_search_shrinking_factor
         self.line_search_max_iter = line_search_max_iter
         self.n_critic_updates = n_critic_updates
-        self.cost_window = cost_window
         self.cost_confidence_sigmas = cost_confidence_sigmas
         self.normalize_advantage = normalize_advantage
         # The finished episodes, and the episodes in progress (running cost and length per env).
@@ -462,7 +437,7 @@ class PCPO(OnPolicyAlgorithm):
         venv = wrap_target_env(env, self, checkpoint.vec_normalize_path, where=str(checkpoint.model_path))
         if venv.num_envs * self.n_steps < 2:
             raise ValueError("n_steps * n_envs must be > 1 (advantage normalisation).")
-        horizon = self.cost_horizon if self.cost_horizon is not None else env_horizon(venv)
+        horizon = env_horizon(venv)
         if self._awaits_cost_rate_limit and horizon is None:
             raise ValueError(self._RATE_LIMIT_NEEDED)
         if venv.num_envs != self.n_envs:  # nothing was collected yet: the buffer is rebuilt for the env's size
@@ -488,8 +463,8 @@ class PCPO(OnPolicyAlgorithm):
 
     # ------------------------------------------------------------------ set-up
     _RATE_LIMIT_NEEDED = (
-        "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or cost_horizon=H (the "
-        "limit is then cost_limit / H), or give the env a time limit (gymnasium's TimeLimit / max_episode_steps)."
+        "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or give the env a time limit "
+        "(gymnasium's TimeLimit / max_episode_steps; the limit is then cost_limit / H)."
     )
 
     @property
@@ -555,7 +530,7 @@ class PCPO(OnPolicyAlgorithm):
         if resets_env or self._cost_tracker is None or self._cost_tracker.n_envs != n_envs:
             self._cost_tracker = EpisodeCostTracker(n_envs)
         if self.ep_cost_buffer is None or reset_num_timesteps:
-            self.ep_cost_buffer = deque(maxlen=max(self._stats_window_size, self.cost_window or 1))
+            self.ep_cost_buffer = deque(maxlen=self._stats_window_size)
         return result
 
     # ------------------------------------------------------------------ rollouts
@@ -696,17 +671,17 @@ class PCPO(OnPolicyAlgorithm):
     def cost_measurement(self) -> CostMeasurement:
         """
         The current policy's cost in the units of ``cost_measure``, measured on the last rollout (see
-        :func:`~sb3_grcpo.common.costs.measure_cost`). With ``cost_window=K`` the episode measure rests on
-        the last K finished episodes instead of those that finished in the rollout.
+        :func:`~sb3_grcpo.common.costs.measure_cost`): the episode measure rests on the episodes that finished in it.
         """
-        assert self.ep_cost_buffer is not None and self._cost_tracker is not None
-        if self.cost_window is None:
-            episodes = self._rollout_episodes
-        else:
-            episodes = list(self.ep_cost_buffer)[-self.cost_window :]
+        assert self._cost_tracker is not None
         horizon = self.cost_horizon if self.cost_horizon is not None else float(np.mean(self._cost_tracker.running_length))
         return measure_cost(
-            self.cost_measure, self._rollout_cost, max(self._rollout_steps, 1), episodes, horizon, self._rollout_segments
+            self.cost_measure,
+            self._rollout_cost,
+            max(self._rollout_steps, 1),
+            self._rollout_episodes,
+            horizon,
+            self._rollout_segments,
         )
 
     # ------------------------------------------------------------------ update
@@ -832,35 +807,27 @@ class PCPO(OnPolicyAlgorithm):
 
         x = solve_fisher_system(hvp, g, max_iter=self.cg_max_steps)
         estimates, p = self.constraint_estimates(terms, x, a_eff, linearization.gradient_scale)
-        prediction = predicted_violation(x, g, b, self.target_kl, estimates.r)
-        every_violation = self.project_every_violation and b > 0.0
-        active = linearization.recovery or prediction > 0.0 or every_violation
-        # with every violation projected, the reward step's predicted help is not counted in the correction
-        r_used = max(estimates.r, 0.0) if every_violation else estimates.r
-        capped_recovery = False
-        if linearization.recovery:
-            # A violated constraint with a flat map: a pure natural-gradient step down the cost. Its
-            # direction comes from the unscaled cost gradient a (a_eff = slope * T * a is ~0 here).
-            p = solve_fisher_system(hvp, a, max_iter=self.cg_max_steps)
-            step = recovery_step(p, a, self.target_kl)
-        else:
-            if p is None and active and self.projection == "kl":
-                p = solve_fisher_system(hvp, a_eff, max_iter=self.cg_max_steps)
-            step = pcpo_projection(x, p, g, a_eff, b, self.target_kl, kind=self.projection, r=r_used, s=estimates.s)
-
-        kl_bound = self.projection_kl_bound if active else self.target_kl
-        if active and not linearization.recovery and terms.halves is not None and p is not None:
-            # The correction alone beyond the cap: shrinking the whole step would shrink it too and leave the
-            # constraint violated; a pure recovery step of the cap's KL goes down the cost instead (CPO's).
-            correction = step - trpo_step_size(x, g, self.target_kl) * x
-            if quadratic_kl(correction, hvp(correction, retain_graph=True)) > kl_bound:
-                step, capped_recovery = recovery_step(p, a_eff, kl_bound), True
-        projection_kl_raw = quadratic_kl(step, hvp(step, retain_graph=False))
-        if projection_kl_raw > kl_bound:
-            step = step * math.sqrt(kl_bound / projection_kl_raw)
-
-        recovery = linearization.recovery or capped_recovery
-        accepted_fraction, kl_taken = self._backtrack(terms, step, kl_bound, active, recovery)
+        decision = constrained_step(
+            x,
+            g,
+            a_eff,
+            b,
+            hvp,
+            partial(solve_fisher_system, hvp, max_iter=self.cg_max_steps),
+            self.target_kl,
+            self.projection_kl_bound,
+            kind=self.projection,
+            cross_fitted=terms.halves is not None,
+            r=estimates.r,
+            s=estimates.s,
+            p=p,
+            # a violated constraint with a flat map: a pure natural-gradient step down the unscaled cost gradient a
+            # (a_eff = slope * T * a is ~0 there)
+            recovery_gradient=a if linearization.recovery else None,
+        )
+        accepted_fraction, kl_taken = self._backtrack(
+            terms, decision.step, decision.kl_bound, decision.projected, decision.recovery
+        )
         if accepted_fraction == 0.0:
             self._n_rejected_updates += 1
 
@@ -886,14 +853,14 @@ class PCPO(OnPolicyAlgorithm):
                 "episode_length": measurement.episode_length,
                 "cost_window_episodes": measurement.n_episodes,
                 "b": b,
-                "projection_active": float(active),
-                "violated_unprojected": float(b > 0.0 and not active),
+                "projection_active": float(decision.projected),
+                "violated_unprojected": float(b > 0.0 and not decision.projected),
                 "recovery": float(linearization.recovery),
-                "capped_recovery": float(capped_recovery),
-                "constraint_prediction": prediction,
+                "capped_recovery": float(decision.capped_recovery),
+                "constraint_prediction": decision.prediction,
                 "constraint_prediction_in_sample": predicted_violation(x, g, b, self.target_kl, estimates.r_in_sample),
                 "a_signal_share": estimates.signal_share,
-                "projection_kl_raw": projection_kl_raw,
+                "projection_kl_raw": decision.raw_kl,
                 "kl": kl_taken,
                 "step_fraction": accepted_fraction,
                 "is_line_search_success": float(accepted_fraction > 0),
@@ -933,10 +900,7 @@ class PCPO(OnPolicyAlgorithm):
         # is not linear in its right-hand side, so the halves' mean is not it)
         p = solve_fisher_system(terms.hvp, a_eff, max_iter=self.cg_max_steps)
         s_in_sample = float(th.dot(a_eff, p))
-        if self.projection_estimate == "cross_fit_test":
-            s = None  # the correction sized in sample (pcpo_projection's own s)
-        else:
-            s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
+        s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
         signal_share = s_kl / s_in_sample if s_in_sample > 0.0 else math.nan
         return ConstraintEstimates(r, s, r_in_sample, signal_share), p
 

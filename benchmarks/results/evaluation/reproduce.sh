@@ -51,6 +51,7 @@ snapshot() {  # snapshot RESULTS DEST: every finished cell's small files and the
       find {} -maxdepth 1 -type f \( -name result.json -o -name eval.csv -o -name train_episodes.csv \
       -o -name vecnormalize.pkl -o -path 'source/*/model.zip' \) -print0
   ) | (cd "$1" && xargs -0 -r cp --parents -t "$2")
+  python -m sb3_grcpo.experiments.files compress "$2"  # the CSV files as eval.csv.gz ..., which the report reads
 }
 
 if [[ "$PART" == all || "$PART" == 1 ]]; then

@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from sb3_grcpo.experiments.files import PROGRESS_FILE, read_progress
+from sb3_grcpo.experiments.files import read_progress
 from sb3_grcpo.experiments.report.tables import load_results
 
 #: The algorithms whose runs log a constraint.
@@ -93,8 +93,6 @@ def results_activity(results: list[dict[str, Any]]) -> pd.DataFrame:
     for result in results:
         folder = Path(result["_dir"])
         if result.get("kind") != "train" or result.get("algo") not in CONSTRAINED_ALGOS:
-            continue
-        if not (folder / PROGRESS_FILE).is_file():
             continue
         progress = read_progress(folder)
         if "train/b" not in progress or progress["train/b"].isna().all():

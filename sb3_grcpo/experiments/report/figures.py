@@ -14,6 +14,7 @@ import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, ROBUSTNESS_ARMS
+from sb3_grcpo.experiments.files import EVAL_FILE, TRAIN_EPISODES_FILE, read_cell_csv
 from sb3_grcpo.plots import draw_curve
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
@@ -53,17 +54,17 @@ def _episode_statistic(episodes: pd.DataFrame, statistic: str) -> float:
 
 # ------------------------------------------------------------------------------------------ curves
 def curves_frames(results: list[dict[str, Any]]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Long tables of every training cell's evaluation curve and training episodes."""
+    """Long tables of every training cell's evaluation curve and training episodes (plain or compressed files)."""
     evals, trains = [], []
     for r in results:
         if r["kind"] == "zero-shot":
             continue
         folder = Path(r["_dir"])
         keys = {"env": r["env"], "method": r["method"], "seed": r["seed"], "kind": r["kind"]}
-        for name, target in (("eval.csv", evals), ("train_episodes.csv", trains)):
-            path = folder / name
-            if path.is_file():
-                target.append(pd.read_csv(path).assign(**keys))
+        for name, target in ((EVAL_FILE, evals), (TRAIN_EPISODES_FILE, trains)):
+            frame = read_cell_csv(folder, name)
+            if not frame.empty:
+                target.append(frame.assign(**keys))
     empty = pd.DataFrame()
     return (pd.concat(evals, ignore_index=True) if evals else empty, pd.concat(trains, ignore_index=True) if trains else empty)
 

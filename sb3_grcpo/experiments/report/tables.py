@@ -18,7 +18,7 @@ from sb3_grcpo.common.costs import pooled_rate_standard_error, summarize_episode
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COST_MEASURE_ARMS, STUDIES
 from sb3_grcpo.experiments.cells import RESULT_FILE
 from sb3_grcpo.experiments.config import split_env_id
-from sb3_grcpo.experiments.files import write_atomic, write_csv
+from sb3_grcpo.experiments.files import TRAIN_EPISODES_FILE, read_cell_csv, write_atomic, write_csv
 from sb3_grcpo.experiments.recording import TRAIN_COLUMNS
 from sb3_grcpo.experiments.results import summarize_training
 
@@ -49,14 +49,15 @@ def load_results(root: Path) -> list[dict[str, Any]]:
     return results
 
 
-def with_metrics(stats: dict[str, Any], train_episodes: Path | None = None) -> dict[str, Any]:
+def with_metrics(stats: dict[str, Any], folder: Path | None = None) -> dict[str, Any]:
     """``stats`` (a result's evaluation or training summary) with every :data:`METRICS` statistic: one that a
     result written before it was reported lacks (e.g. ``mean_cost_rate``) is recomputed by the one summary
     (:func:`~sb3_grcpo.common.costs.summarize_episodes`) from the per-episode lists, or, for a training summary,
     from the cell's ``train_episodes.csv`` (:func:`~sb3_grcpo.experiments.results.summarize_training`).
 
     :param stats: the recorded statistics
-    :param train_episodes: the cell's ``train_episodes.csv`` when ``stats`` is its training summary
+    :param folder: the cell's folder when ``stats`` is its training summary (its ``train_episodes.csv``, plain or
+        compressed: :func:`~sb3_grcpo.experiments.files.read_cell_csv`)
     :return: the statistics (nan where nothing to recompute them from)
     """
     missing = [path for _, path, _ in METRICS if path not in stats]
@@ -64,9 +65,8 @@ def with_metrics(stats: dict[str, Any], train_episodes: Path | None = None) -> d
         return stats
     if "episode_costs" in stats:
         recomputed = summarize_episodes(stats["episode_costs"], stats["episode_lengths"])
-    elif train_episodes is not None and train_episodes.is_file():
-        rows = pd.read_csv(train_episodes)[list(TRAIN_COLUMNS)].itertuples(index=False, name=None)
-        recomputed = summarize_training(list(rows))
+    elif folder is not None and not (episodes := read_cell_csv(folder, TRAIN_EPISODES_FILE)).empty:
+        recomputed = summarize_training(list(episodes[list(TRAIN_COLUMNS)].itertuples(index=False, name=None)))
     else:
         recomputed = {}
     return {**stats, **{path: recomputed.get(path, math.nan) for path in missing}}
@@ -95,7 +95,7 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
             row["budget"] = r.get("budget")
             row["seconds"] = r.get("seconds")
             final = with_metrics(r["final_eval"])
-            train = with_metrics(r["train_last"], Path(r["_dir"]) / "train_episodes.csv" if "_dir" in r else None)
+            train = with_metrics(r["train_last"], Path(r["_dir"]) if "_dir" in r else None)
             for stem, path, _ in METRICS:
                 row[f"eval_{stem}"] = final[path]
                 row[f"train_{stem}"] = train[path]

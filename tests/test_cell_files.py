@@ -1,0 +1,121 @@
+"""A cell's CSV files plain (as a run writes them) or gzip-compressed (as a committed snapshot stores them): the one
+reader takes either, the compression is deterministic, the snapshot script compresses, and the report of a
+compressed snapshot is the report of the plain one."""
+
+from __future__ import annotations
+
+import gzip
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sb3_grcpo.experiments.files import (
+    CELL_CSV_FILES,
+    EVAL_FILE,
+    PROGRESS_FILE,
+    cell_csv,
+    compress_cell_csvs,
+    gzip_bytes,
+    main,
+    read_cell_csv,
+    read_progress,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+#: A small committed snapshot (4 GRPCPO cells with their progress.csv): the floored-limit rerun of the cost measures.
+FLOOR_CELLS = REPO / "benchmarks/results/cost_measure/floor/cells"
+
+
+def frame() -> pd.DataFrame:
+    return pd.DataFrame({"timesteps": [10, 20, 30], "mean_reward": [1.5, 2.25, -0.125], "note": ["a", "b", "c"]})
+
+
+def test_a_cell_csv_is_read_plain_or_compressed(tmp_path):
+    plain, packed = tmp_path / "plain", tmp_path / "packed"
+    plain.mkdir()
+    frame().to_csv(plain / EVAL_FILE, index=False)
+    shutil.copytree(plain, packed)
+    assert compress_cell_csvs(packed) == [packed / "eval.csv.gz"]
+    assert not (packed / EVAL_FILE).exists()
+    assert cell_csv(plain, EVAL_FILE) == plain / EVAL_FILE and cell_csv(packed, EVAL_FILE) == packed / "eval.csv.gz"
+    pd.testing.assert_frame_equal(read_cell_csv(plain, EVAL_FILE), frame())
+    pd.testing.assert_frame_equal(read_cell_csv(packed, EVAL_FILE), frame())
+    (packed / EVAL_FILE).write_text("timesteps\n99\n")  # a plain file (a run's) is read before a compressed one
+    assert read_cell_csv(packed, EVAL_FILE)["timesteps"].tolist() == [99]
+
+
+def test_a_missing_or_empty_cell_csv_reads_as_an_empty_table(tmp_path):
+    assert cell_csv(tmp_path, PROGRESS_FILE) is None and read_progress(tmp_path).empty
+    (tmp_path / "progress.csv.gz").write_bytes(gzip_bytes(b""))  # a run that logged nothing yet, compressed
+    assert cell_csv(tmp_path, PROGRESS_FILE) == tmp_path / "progress.csv.gz" and read_progress(tmp_path).empty
+
+
+def test_the_compression_is_deterministic_and_plain_gzip():
+    data = frame().to_csv(index=False).encode() * 50
+    packed = gzip_bytes(data)
+    assert packed == gzip_bytes(data) and gzip.decompress(packed) == data
+    assert packed[:4] == b"\x1f\x8b\x08\x00" and packed[4:8] == b"\x00\x00\x00\x00"  # no name flag, no time
+    assert len(packed) < len(data) / 5
+
+
+def test_compress_command_compresses_every_cell_csv_under_a_folder(tmp_path, capsys):
+    cell = tmp_path / "cells/train/HopperLongLeg-v4/grpcpo/seed0"
+    cell.mkdir(parents=True)
+    for name in CELL_CSV_FILES:
+        frame().to_csv(cell / name, index=False)
+    (cell / "result.json").write_text("{}")
+    (tmp_path / "cells/summary.csv").write_text("x\n1\n")  # not a cell CSV: left as it is
+    assert main(["compress", str(tmp_path / "cells")]) == 0
+    assert "3 CSV files compressed" in capsys.readouterr().out
+    assert sorted(p.name for p in cell.iterdir()) == ["eval.csv.gz", "progress.csv.gz", "result.json", "train_episodes.csv.gz"]
+    assert (tmp_path / "cells/summary.csv").is_file()
+    with pytest.raises(SystemExit):
+        main(["compress", str(tmp_path / "missing")])
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_the_snapshot_script_stores_compressed_csvs(tmp_path):
+    results, dest = tmp_path / "runs", tmp_path / "snapshot"
+    cell = results / "train/HopperLongLeg-v4/grpcpo/seed0"
+    cell.mkdir(parents=True)
+    (results / "manifest.json").write_text("{}")
+    for name in CELL_CSV_FILES:
+        frame().to_csv(cell / name, index=False)
+    (cell / "result.json").write_text("{}")
+    (cell / "model.zip").write_bytes(b"not copied")
+    env = {**os.environ, "PATH": os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])}
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
+    for _ in range(2):  # a second snapshot over the first gives the same files
+        subprocess.run(["bash", str(REPO / "benchmarks/snapshot_cells.sh"), str(results), str(dest)], env=env, check=True)
+    copied = dest / "train/HopperLongLeg-v4/grpcpo/seed0"
+    assert sorted(p.name for p in copied.iterdir()) == ["eval.csv.gz", "progress.csv.gz", "result.json", "train_episodes.csv.gz"]
+    for name in CELL_CSV_FILES:
+        assert (copied / f"{name}.gz").read_bytes() == gzip_bytes((cell / name).read_bytes())
+
+
+def test_the_report_of_a_compressed_snapshot_is_that_of_the_plain_one(tmp_path):
+    if not FLOOR_CELLS.is_dir():
+        pytest.skip("not a checkout: the committed snapshots are not here")
+    from sb3_grcpo.experiments.report import write_report
+
+    packed = tmp_path / "packed"
+    shutil.copytree(FLOOR_CELLS, packed)
+    assert list(packed.rglob("*.csv.gz")) and not list(packed.rglob("eval.csv"))
+    plain = tmp_path / "plain"
+    shutil.copytree(FLOOR_CELLS, plain)
+    for path in plain.rglob("*.csv.gz"):
+        path.with_suffix("").write_bytes(gzip.decompress(path.read_bytes()))
+        path.unlink()
+    write_report(packed, tmp_path / "report_packed")
+    write_report(plain, tmp_path / "report_plain")
+    written = sorted(p.name for p in (tmp_path / "report_plain").iterdir() if p.suffix in {".md", ".csv"})
+    assert {"report.md", "limit_table.csv", "curves_eval.csv", "curves_train.csv"} <= set(written)
+    for name in written:
+        assert (tmp_path / "report_packed" / name).read_bytes() == (tmp_path / "report_plain" / name).read_bytes(), name
+    assert len(pd.read_csv(tmp_path / "report_packed/curves_train.csv")) > 100  # the curves came from the .csv.gz files
+    assert "no training log kept" not in (tmp_path / "report_packed/limit_table.md").read_text()  # progress.csv.gz read
