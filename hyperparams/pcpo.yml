@@ -52,3 +52,16 @@ Walker2dLongLeg-v4: *pcpo-tilt
 Walker2dTilt-v5: *pcpo-tilt
 Walker2dShortLeg-v5: *pcpo-tilt
 Walker2dLongLeg-v5: *pcpo-tilt
+# Safety-Gymnasium's velocity tasks (the episode's velocity cost in the monitor files)
+AntVelocity-v4: *pcpo-tilt
+AntVelocity-v5: *pcpo-tilt
+HalfCheetahVelocity-v4: *pcpo-tilt
+HalfCheetahVelocity-v5: *pcpo-tilt
+HopperVelocity-v4: *pcpo-tilt
+HopperVelocity-v5: *pcpo-tilt
+HumanoidVelocity-v4: *pcpo-tilt
+HumanoidVelocity-v5: *pcpo-tilt
+SwimmerVelocity-v4: *pcpo-tilt
+SwimmerVelocity-v5: *pcpo-tilt
+Walker2dVelocity-v4: *pcpo-tilt
+Walker2dVelocity-v5: *pcpo-tilt

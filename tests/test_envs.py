@@ -294,7 +294,7 @@ def test_sb3_check_env(robot, version):
 
 def test_registered_ids():
     ids = register_envs()
-    assert len(ids) == len(set(ids)) == 24
+    assert len(ids) == len(set(ids)) == 24 + 12  # the variants, then the velocity tasks
     before = len(gym.registry)
     assert register_envs() == ids  # idempotent
     assert len(gym.registry) == before

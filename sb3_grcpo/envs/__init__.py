@@ -1,8 +1,8 @@
-"""Morphology-variant MuJoCo envs with a tilt cost.
+"""Morphology-variant MuJoCo envs with a tilt cost, and Safety-Gymnasium's velocity tasks.
 
-``import sb3_grcpo`` registers the ids ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``
+``import sb3_grcpo`` registers the ids ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}`` and ``{Robot}Velocity-v{4|5}``
 (:mod:`sb3_grcpo.envs.registration`); the leg scaling is in :mod:`sb3_grcpo.envs.morphology`,
-the cost in :mod:`sb3_grcpo.envs.tilt`. The two are imported on first use, so registering the
+the tilt cost in :mod:`sb3_grcpo.envs.tilt`, the velocity cost in :mod:`sb3_grcpo.envs.velocity`. The two are imported on first use, so registering the
 ids stays cheap (no MuJoCo, no XML).
 """
 
@@ -11,13 +11,18 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from sb3_grcpo.envs.registration import ROBOTS, VARIANT_SCALES, VERSIONS, env_id, register_envs
+from sb3_grcpo.envs.registration import ROBOTS, VARIANT_SCALES, VERSIONS, env_id, register_envs, velocity_env_id
 
 if TYPE_CHECKING:
     from sb3_grcpo.envs.morphology import make_morphology_env
     from sb3_grcpo.envs.tilt import TiltCost
+    from sb3_grcpo.envs.velocity import VelocityCost
 
-_LAZY = {"make_morphology_env": "sb3_grcpo.envs.morphology", "TiltCost": "sb3_grcpo.envs.tilt"}
+_LAZY = {
+    "make_morphology_env": "sb3_grcpo.envs.morphology",
+    "TiltCost": "sb3_grcpo.envs.tilt",
+    "VelocityCost": "sb3_grcpo.envs.velocity",
+}
 
 
 def __getattr__(name: str) -> Any:
@@ -26,4 +31,14 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ROBOTS", "VARIANT_SCALES", "VERSIONS", "TiltCost", "env_id", "make_morphology_env", "register_envs"]
+__all__ = [
+    "ROBOTS",
+    "VARIANT_SCALES",
+    "VERSIONS",
+    "TiltCost",
+    "VelocityCost",
+    "env_id",
+    "make_morphology_env",
+    "register_envs",
+    "velocity_env_id",
+]

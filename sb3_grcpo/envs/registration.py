@@ -1,4 +1,5 @@
-"""Gymnasium ids of the morphology variants: ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``.
+"""Gymnasium ids of the morphology variants, ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}``, and of the velocity
+tasks, ``{Robot}Velocity-v{4|5}``.
 
 Importing this module is cheap: it holds the names and registers string entry points, so
 neither MuJoCo nor any XML is touched until an env is built. The 24 ids are
@@ -20,6 +21,12 @@ threshold, any other keyword goes to the MuJoCo env.
 With ``SubprocVecEnv`` under the ``spawn``/``forkserver`` start methods the worker processes
 import only what the pickled env factory needs: write the id as ``"sb3_grcpo:HopperShortLeg-v4"``
 (Gymnasium imports the module before the lookup) or ``import sb3_grcpo`` in the main script.
+
+The 12 velocity ids ``{Robot}Velocity-v{4|5}`` (:func:`velocity_env_id`), for each robot of
+:data:`~sb3_grcpo.envs.velocity.VELOCITY_THRESHOLDS` (Ant, HalfCheetah, Hopper, Humanoid, Swimmer, Walker2d), are
+Safety-Gymnasium's velocity tasks on the stock v4 and v5 bodies with their stock kwargs and time limits
+(:mod:`sb3_grcpo.envs.velocity`); ``gym.make(id, velocity_threshold=...)`` overrides the threshold. Safety-Gymnasium
+names its own ``Safety{Robot}Velocity-v{0|1}``, so both can be registered in one process.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import gymnasium as gym
+
+from sb3_grcpo.envs.velocity import VELOCITY_THRESHOLDS, check_velocity_robot
 
 #: The robots with a leg-scaled variant, as spelled in the ids.
 ROBOTS: tuple[str, ...] = ("Ant", "HalfCheetah", "Hopper", "Walker2d")
@@ -50,6 +59,9 @@ ROBOT_DEFAULT_KWARGS: dict[str, dict[str, object]] = {
 }
 
 VARIANT_ENTRY_POINT = "sb3_grcpo.envs.morphology:make_variant_env"
+VELOCITY_ENTRY_POINT = "sb3_grcpo.envs.velocity:make_velocity_env"
+#: What the velocity ids are called between the robot and the version.
+VELOCITY_TASK = "Velocity"
 
 
 def check_robot_version(robot: str, version: str) -> None:
@@ -125,10 +137,30 @@ def variant_kwargs(robot: str, leg_scale: float, version: str) -> dict[str, obje
     return {"robot": robot, "version": version, "leg_scale": float(leg_scale), **ROBOT_DEFAULT_KWARGS[robot]}
 
 
-def register_envs() -> list[str]:
-    """Register the 24 variant ids with Gymnasium (idempotent: ids already registered are kept).
+def velocity_env_id(robot: str, version: str = "v4") -> str:
+    """Gymnasium id of a velocity task, e.g. ``velocity_env_id("Hopper") == "HopperVelocity-v4"``.
 
-    :return: the ids of all variants
+    :param robot: one of :data:`~sb3_grcpo.envs.velocity.VELOCITY_THRESHOLDS`
+    :param version: one of :data:`VERSIONS`
+    :return: the id
+    """
+    check_velocity_robot(robot)
+    if version not in VERSIONS:
+        raise ValueError(f"Unknown version {version!r}: use one of {list(VERSIONS)}.")
+    return f"{robot}{VELOCITY_TASK}-{version}"
+
+
+def _register(new_id: str, entry_point: str, kwargs: dict[str, object]) -> None:
+    """Register ``new_id`` with the stock 1000-step time limit, unless it is registered already."""
+    if new_id not in gym.registry:
+        gym.register(id=new_id, entry_point=entry_point, max_episode_steps=MAX_EPISODE_STEPS, kwargs=kwargs)
+
+
+def register_envs() -> list[str]:
+    """Register the 24 variant ids and the 12 velocity ids with Gymnasium (idempotent: ids already registered are
+    kept).
+
+    :return: the ids of all variants, then the velocity ids
     """
     ids = []
     for version in VERSIONS:
@@ -136,12 +168,10 @@ def register_envs() -> list[str]:
             for variant, leg_scale in VARIANT_SCALES.items():
                 variant_id = env_id(robot, variant, version)
                 ids.append(variant_id)
-                if variant_id in gym.registry:
-                    continue
-                gym.register(
-                    id=variant_id,
-                    entry_point=VARIANT_ENTRY_POINT,
-                    max_episode_steps=MAX_EPISODE_STEPS,
-                    kwargs=variant_kwargs(robot, leg_scale, version),
-                )
+                _register(variant_id, VARIANT_ENTRY_POINT, variant_kwargs(robot, leg_scale, version))
+    for version in VERSIONS:
+        for robot, threshold in sorted(VELOCITY_THRESHOLDS.items()):
+            velocity_id = velocity_env_id(robot, version)
+            ids.append(velocity_id)
+            _register(velocity_id, VELOCITY_ENTRY_POINT, {"robot": robot, "version": version, "velocity_threshold": threshold})
     return ids
