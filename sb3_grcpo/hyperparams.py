@@ -1,4 +1,4 @@
-"""The one reader of the package's hyperparameter files ``hyperparams/{ppo,pcpo,grpcpo}.yml``.
+"""The one reader of the package's hyperparameter files ``hyperparams/{ppo,pcpo,grpcpo,ppolag}.yml``.
 
 The files are RL Zoo files (``python -m rl_zoo3.train`` reads them through :mod:`zoo_plugin`) and the
 settings of the experiment runner (``sb3-grcpo``, :mod:`sb3_grcpo.experiments.config`); both find them,
@@ -32,7 +32,7 @@ import yaml
 #: The package data folder of the hyperparameter files (in a checkout, a link to the top-level ``hyperparams/``).
 PACKAGE_HYPERPARAMS = "default_hyperparams"
 #: The algorithms with a hyperparameter file.
-ALGOS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
+ALGOS: tuple[str, ...] = ("ppo", "pcpo", "grpcpo", "ppolag")
 #: Keys the zoo's ExperimentManager consumes before calling the constructor (rl_zoo3 2.9.2,
 #: ``ExperimentManager._preprocess_hyperparams``); every other key goes to ``ALGOS[algo](**hyperparams)``.
 ZOO_KEYS = frozenset(
@@ -60,7 +60,12 @@ ZOO_ARGUMENTS: dict[str, str] = {
 TUNING_KEYS: dict[str, str] = {"tuning_cost_budget": "cost_budget", "tuning_cost_penalty": "cost_penalty"}
 #: Checkpoint hyperparameters: PCPO may fine-tune a ``source``; GRPCPO needs one (or a ``reference_source``
 #: alone, the random-initialisation ablation).
-SOURCE_KEYS: dict[str, tuple[str, ...]] = {"ppo": (), "pcpo": ("source",), "grpcpo": ("source", "reference_source")}
+SOURCE_KEYS: dict[str, tuple[str, ...]] = {
+    "ppo": (),
+    "pcpo": ("source",),
+    "grpcpo": ("source", "reference_source"),
+    "ppolag": (),
+}
 
 
 # ------------------------------------------------------------------------------------------ the files
@@ -116,7 +121,8 @@ def read_entry(algo: str, env_id: str, folder: Path | None = None) -> dict[str, 
 # ------------------------------------------------------------------------------------------ accepted keys
 def algo_class(algo: str) -> type:
     """``ppo`` -> ``PPO``, ``trpo`` -> sb3-contrib's ``TRPO`` (PCPO's unconstrained peer, which has no file of
-    its own), ``pcpo`` -> :class:`~sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`~sb3_grcpo.GRPCPO`."""
+    its own), ``pcpo`` -> :class:`~sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`~sb3_grcpo.GRPCPO`, ``ppolag`` ->
+    :class:`~sb3_grcpo.PPOLag`."""
     if algo == "ppo":
         from stable_baselines3 import PPO
 
@@ -125,9 +131,9 @@ def algo_class(algo: str) -> type:
         from sb3_contrib import TRPO
 
         return TRPO
-    from sb3_grcpo import GRPCPO, PCPO
+    from sb3_grcpo import GRPCPO, PCPO, PPOLag
 
-    classes: dict[str, type] = {"pcpo": PCPO, "grpcpo": GRPCPO}
+    classes: dict[str, type] = {"pcpo": PCPO, "grpcpo": GRPCPO, "ppolag": PPOLag}
     if algo not in classes:
         raise ValueError(f"Unknown algorithm {algo!r}: use one of {[*ALGOS, 'trpo']}.")
     return classes[algo]

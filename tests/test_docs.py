@@ -4,7 +4,7 @@ repository, and nothing names a file outside it.
 
 The examples are files (``docs/examples/*.py``, shown in the pages with ``literalinclude``); the README's two
 examples are the same files, verbatim. Each runs in a subprocess from an empty scratch folder (the GRPCPO examples
-load the PPO source that ships with the package), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps,
+load the PPO source that ships with the package), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps (PCPO, GRPCPO, PPOLag),
 at most 128 training steps, 2 Phase-1 episodes fitted to a max error of 0.25, 1 evaluation episode, clips of 5
 frames.
 """
@@ -37,12 +37,18 @@ import sb3_grcpo.evaluation as evaluation
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from sb3_grcpo.pcpo.pcpo import PCPO
 from sb3_grcpo.grpcpo.grpcpo import GRPCPO
+from sb3_grcpo.ppolag.ppolag import PPOLag
 
 pcpo_init, grpcpo_init, learn, evaluate = PCPO.__init__, GRPCPO.__init__, OnPolicyAlgorithm.learn, evaluation.evaluate_with_cost
+ppolag_init = PPOLag.__init__
 
 def small_pcpo(self, *args, **kwargs):
     kwargs.update(n_steps=64, batch_size=64)
     pcpo_init(self, *args, **kwargs)
+
+def small_ppolag(self, *args, **kwargs):
+    kwargs.update(n_steps=64, batch_size=64)
+    ppolag_init(self, *args, **kwargs)
 
 def small_grpcpo(self, *args, **kwargs):
     kwargs.update(n_reference_episodes=2, risk_fit_max_error=0.25)
@@ -55,6 +61,7 @@ def one_episode(model, env, n_eval_episodes=50, deterministic=True):
     return evaluate(model, env, n_eval_episodes=1, deterministic=deterministic)
 
 PCPO.__init__, GRPCPO.__init__, OnPolicyAlgorithm.learn = small_pcpo, small_grpcpo, short_learn
+PPOLag.__init__ = small_ppolag
 evaluation.evaluate_with_cost = one_episode
 if "videos" in sys.modules or sys.argv[1].endswith("videos.py"):
     import sb3_grcpo.videos as videos
@@ -163,7 +170,8 @@ def test_nothing_names_a_file_outside_the_repository():
 
 
 def test_the_report_aggregates_are_ignored():
-    """What ``sb3-grcpo report`` rebuilds from cells is not added to the results again (.gitignore), in every study."""
+    """What ``sb3-grcpo report`` rebuilds from cells is not added to the results again (.gitignore), in every study,
+    and a cell's CSV files are committed gzip-compressed only."""
     paths = [
         "benchmarks/results/evaluation/cells.csv",
         "benchmarks/results/evaluation/combined/curves_train.csv",
@@ -172,8 +180,18 @@ def test_the_report_aggregates_are_ignored():
         "benchmarks/results/robustness/cross_fit/report/cells.csv",
         "benchmarks/results/evaluation/cells_paper_budget/train/AntLongLeg-v4/grpcpo/seed0/vecnormalize.pkl",
         "benchmarks/results/evaluation/cells_paper_budget/source/AntTilt-v4/ppo/seed0/model.zip",
+        "benchmarks/results/evaluation/fig3_cost.png",  # the report's figures but the one a page shows
+        "benchmarks/results/evaluation/combined/fig2_reward.png",
+        "benchmarks/results/robustness/cross_fit/report/robustness_curves.png",
+        "benchmarks/results/evaluation/cells/train/HopperLongLeg-v4/grpcpo/seed0/eval.csv",  # plain cell CSV files
+        "benchmarks/results/cost_measure/cells/train/HopperLongLeg-v4/grpcpo/seed0/progress.csv",
     ]
-    kept = ["benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0/model.zip"]
+    kept = [
+        "benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0/model.zip",
+        "benchmarks/results/evaluation/fig2_reward.png",
+        "benchmarks/results/evaluation/cells/train/HopperLongLeg-v4/grpcpo/seed0/eval.csv.gz",
+        "benchmarks/results/robustness/steps250k/curves.png",  # made by a script the tree no longer has
+    ]
     if not (REPO / ".git").exists():
         pytest.skip("not a git checkout")
     for path in paths:

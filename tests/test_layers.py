@@ -13,7 +13,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("sb3_grcpo.version", "sb3_grcpo.envs", "sb3_grcpo.common", "sb3_grcpo.sources"),
     ("sb3_grcpo.evaluation", "sb3_grcpo.plots"),
     ("sb3_grcpo.pcpo",),
-    ("sb3_grcpo.grpcpo",),
+    ("sb3_grcpo.grpcpo", "sb3_grcpo.ppolag"),
     ("sb3_grcpo.hyperparams", "sb3_grcpo.optuna_storage", "sb3_grcpo.videos", "sb3_grcpo.envs.__main__"),
     ("sb3_grcpo.experiments", "zoo_plugin"),
 ]
@@ -23,6 +23,7 @@ SEPARATE = ("sb3_grcpo.experiments", "zoo_plugin")
 ROOT_EXPORTS = {
     "PCPO": "sb3_grcpo.pcpo",
     "GRPCPO": "sb3_grcpo.grpcpo",
+    "PPOLag": "sb3_grcpo.ppolag",
     "register_envs": "sb3_grcpo.envs",
     "sources": "sb3_grcpo.sources",
 }

@@ -29,8 +29,9 @@ from zoo_runs import journal_tuning_study, tuning_trials, tuning_worker, zoo_sou
 
 import sb3_grcpo  # noqa: F401  (registers the env ids)
 from sb3_grcpo.common.source import resolve_source as resolve_checkpoint
-from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS
+from sb3_grcpo.envs import ROBOTS, VARIANT_SCALES, VERSIONS, velocity_env_id
 from sb3_grcpo.envs.registration import source_env_id
+from sb3_grcpo.envs.velocity import VELOCITY_THRESHOLDS
 from sb3_grcpo.hyperparams import check_hyperparameter_names
 from zoo_plugin import plot_cost, registration, samplers, tuning
 from zoo_plugin.errors import ZooConfigError
@@ -38,6 +39,7 @@ from zoo_plugin.sources import resolve_source
 
 REPO = Path(__file__).resolve().parents[1]
 ALL_IDS = [f"{robot}{variant}-{version}" for robot in ROBOTS for variant in VARIANT_SCALES for version in VERSIONS]
+VELOCITY_IDS = [velocity_env_id(robot, version) for robot in VELOCITY_THRESHOLDS for version in VERSIONS]
 # Tiny budgets: 2 updates of 256 steps, small nets (the zoo needs n_timesteps in the yml, -n overrides it).
 TINY = ["n_steps:256", "batch_size:64"]
 TINY_NET = "policy_kwargs:dict(net_arch=dict(pi=[32], vf=[32]))"
@@ -181,7 +183,7 @@ def test_wheel_ships_the_hook_at_its_root_the_hyperparameter_files_and_the_sourc
     with zipfile.ZipFile(wheel) as archive:
         names = set(archive.namelist())
         assert archive.read("sb3_grcpo_zoo.pth") == (REPO / "zoo_plugin/_hook.pth").read_bytes()
-        for algo in ("ppo", "pcpo", "grpcpo"):
+        for algo in ("ppo", "pcpo", "grpcpo", "ppolag"):
             packaged = archive.read(f"sb3_grcpo/default_hyperparams/{algo}.yml")  # package data, read by importlib
             assert packaged == (REPO / f"hyperparams/{algo}.yml").read_bytes()
         for name in ("model.zip", "vecnormalize.pkl"):  # the shipped PPO source (sb3_grcpo.sources)
@@ -216,6 +218,20 @@ def test_hyperparameter_files_cover_every_id_with_the_paper_settings():
     for algo in ("ppo", "pcpo", "grpcpo"):
         for env_id in [*ALL_IDS, "default"] if algo == "pcpo" else ALL_IDS:
             check_hyperparameter_names(algo, files[algo][env_id], f"{algo}.yml")
+
+
+def test_the_ppolag_file_and_the_velocity_entries():
+    files = {algo: yaml.safe_load((REPO / f"hyperparams/{algo}.yml").read_text()) for algo in ("pcpo", "ppolag")}
+    assert len(VELOCITY_IDS) == 12
+    for entries in files.values():
+        for env_id in [*ALL_IDS, *VELOCITY_IDS]:
+            assert eval(entries[env_id]["monitor_kwargs"]) == {"info_keywords": ("episode_cost",)}, env_id
+    for env_id in [*ALL_IDS, *VELOCITY_IDS, "default"]:
+        entry = files["ppolag"][env_id]
+        check_hyperparameter_names("ppolag", entry, "ppolag.yml")
+        assert (entry["gamma"], entry["gae_lambda"], entry["n_timesteps"], entry["normalize"]) == (0.99, 0.97, 1e6, True)
+        assert (entry["learning_rate"], entry["cost_limit"]) == (3e-4, 25.0)
+        assert (entry["pid_kp"], entry["pid_ki"], entry["pid_kd"]) == (0.1, 0.01, 0.01)  # OmniSafe's CPPOPID
 
 
 def test_resolve_source_takes_the_latest_run_and_its_vecnormalize(tmp_path):
@@ -551,6 +567,24 @@ def test_zoo_trains_pcpo_then_enjoys_it_and_plots_reward_and_cost(zoo_env, tmp_p
     plot_cost.main(["-a", "pcpo", "-e", "HopperShortLeg-v4", "-f", str(tmp_path / "logs"), "-o", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert re.search(rf"HopperShortLeg-v4_1\s+{len(monitor)}\s", capsys.readouterr().out)  # its summary row
+
+
+def test_zoo_trains_ppolag_on_a_velocity_task_then_enjoys_it(zoo_env, tmp_path):
+    env_id = "HopperVelocity-v4"
+    common = ["--eval-freq", "256", "--eval-episodes", "2"]
+    result = train("ppolag", env_id, tmp_path, zoo_env, *common, hyperparams=[*TINY, TINY_NET])
+    assert f"Loading hyperparameters from: {REPO / 'hyperparams' / 'ppolag.yml'}" in result.stdout
+    assert "|    lagrange_multiplier " in result.stdout and "|    mean_ep_cost " in result.stdout
+    run_folder = tmp_path / f"logs/ppolag/{env_id}_1"
+    monitor = pd.read_csv(run_folder / "0.monitor.csv", skiprows=1)
+    assert list(monitor.columns) == ["r", "l", "t", "episode_cost"] and len(monitor) > 0
+    assert np.load(run_folder / "evaluations.npz")["costs"].shape == (2, 2)
+    model = sb3_grcpo.PPOLag.load(run_folder / f"{env_id}.zip", device="cpu")
+    assert model.cost_limit == 25.0 and model.cost_rate_limit == pytest.approx(0.025)
+    assert model.multiplier.pid_state.multiplier != 0.001  # two updates moved it from lambda_0
+    enjoy = ["-m", "rl_zoo3.enjoy", "--algo", "ppolag", "--env", env_id, "-f", "logs", "--no-render", "-n", "50"]
+    enjoyed = run(enjoy, tmp_path, zoo_env)
+    assert f"Loading logs/ppolag/{env_id}_1/{env_id}.zip" in enjoyed.stdout
 
 
 def test_ppo_source_then_grpcpo_chain_with_no_extra_flags(zoo_env, source_logs):

@@ -1,20 +1,21 @@
-"""``register()``: put pcpo and grpcpo into rl_zoo3 2.9.
+"""``register()``: put pcpo, grpcpo and ppolag into rl_zoo3 2.9.
 
 rl_zoo3 has no plugin interface, so this changes a few of its objects. The registries are filled in place
 (rl_zoo3's modules hold these dicts by reference: rebinding them would miss ``train.py``'s
 ``from rl_zoo3.utils import ALGOS``), which is how the zoo's own code adds algorithms:
 
-- ``rl_zoo3.utils.ALGOS``: ``pcpo`` -> :class:`sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`sb3_grcpo.GRPCPO`
-  (importing sb3_grcpo registers the ``{Robot}{ShortLeg,LongLeg,Tilt}-v{4,5}`` env ids);
+- ``rl_zoo3.utils.ALGOS``: ``pcpo`` -> :class:`sb3_grcpo.PCPO`, ``grpcpo`` -> :class:`sb3_grcpo.GRPCPO`,
+  ``ppolag`` -> :class:`sb3_grcpo.PPOLag` (importing sb3_grcpo registers the ``{Robot}{ShortLeg,LongLeg,Tilt}-v{4,5}``
+  and ``{Robot}Velocity-v{4,5}`` env ids);
 - ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` / ``HYPERPARAMS_CONVERTER``: our samplers.
 
 The patches, each standing in for one zoo function (tests/test_zoo.py covers 1-3, tests/test_faults.py 4):
 
 1. ``ExperimentManager.read_hyperparameters`` is wrapped (:func:`read_hyperparameters`). The zoo reads
    ``-conf`` or else only its own ``hyperparams/{algo}.yml``, and has no hook between reading the
-   hyperparameters and building the model. Before the zoo's reader: without ``-conf``, pcpo/grpcpo (and ppo
+   hyperparameters and building the model. Before the zoo's reader: without ``-conf``, pcpo/grpcpo/ppolag (and ppo
    on this package's env ids) read this package's files (:func:`sb3_grcpo.hyperparams.hyperparams_folder`).
-   After it, before any model or env is built: the keys of pcpo/grpcpo are checked against the constructor,
+   After it, before any model or env is built: the keys of pcpo/grpcpo/ppolag are checked against the constructor,
    ``source`` / ``reference_source`` are resolved to concrete checkpoints (:mod:`zoo_plugin.sources`), and
    the ``tuning_*`` keys become the run's :class:`~zoo_plugin.tuning.CostObjective`.
 2. ``rl_zoo3.exp_manager.EvalCallback`` / ``TrialEvalCallback``, the module names that
@@ -59,7 +60,7 @@ from sb3_grcpo.hyperparams import (
 )
 from zoo_plugin.errors import ZooConfigError
 
-OUR_ALGOS = ("pcpo", "grpcpo")
+OUR_ALGOS = ("pcpo", "grpcpo", "ppolag")
 
 
 def _zoo_default_config(algo: str) -> str:
@@ -309,7 +310,7 @@ def excepthook(previous: Any) -> Any:
 
 
 def register() -> None:
-    """Register pcpo and grpcpo into rl_zoo3 (idempotent; see the module docstring)."""
+    """Register pcpo, grpcpo and ppolag into rl_zoo3 (idempotent; see the module docstring)."""
     import rl_zoo3.exp_manager as exp_manager
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS

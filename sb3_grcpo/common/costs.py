@@ -41,6 +41,7 @@ __all__ = [
     "measure_cost",
     "read_cost",
     "read_costs",
+    "record_episode_costs",
     "summarize_episodes",
 ]
 
@@ -221,6 +222,22 @@ class EpisodeCostTracker:
             self.running_reward[i] = 0.0
             self.running_violating_steps[i] = 0
             self._step_costs[i] = []
+
+
+def record_episode_costs(logger: Any, episodes: Sequence[CostEpisode]) -> None:
+    """
+    Record the rollout statistics of finished episodes (:func:`summarize_episodes`) in an SB3 logger:
+    ``rollout/ep_cost_mean``, ``rollout/violation_rate`` and ``rollout/step_violation_rate``; nothing without episodes.
+
+    :param logger: the SB3 logger (``model.logger``)
+    :param episodes: the finished episodes (e.g. the last ``stats_window_size``)
+    """
+    if not episodes:
+        return
+    stats = summarize_episodes([episode.cost for episode in episodes], [episode.length for episode in episodes])
+    logger.record("rollout/ep_cost_mean", stats["mean_cost"])
+    logger.record("rollout/violation_rate", stats["violation_rate"])
+    logger.record("rollout/step_violation_rate", stats["step_violation_rate"])
 
 
 def episode_cost_rates(episode_costs: Sequence[float] | np.ndarray, episode_lengths: Sequence[int] | np.ndarray) -> np.ndarray:

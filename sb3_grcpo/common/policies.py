@@ -29,8 +29,8 @@ class CostActorCriticPolicy(ActorCriticPolicy):
     ``vf`` entry), fed by the critic's features. Its parameters are named ``cost_value_net.*``: names
     containing ``"value"`` mark critic parameters, so trust-region code that skips them (as
     sb3-contrib's TRPO does) never treats the cost head as part of the actor. Both critics share the
-    policy's optimizer (one parameter group each); only critic losses ever reach it. Adam runs its
-    fused kernel unless ``optimizer_kwargs`` choose otherwise.
+    policy's optimizer (one parameter group each): PCPO passes it only the critics' losses, PPOLag its whole loss (as
+    SB3's PPO does). Adam runs its fused kernel unless ``optimizer_kwargs`` choose otherwise.
 
     All constructor arguments are those of :class:`stable_baselines3.common.policies.ActorCriticPolicy`.
     """
