@@ -31,6 +31,7 @@ from sb3_grcpo.experiments.report.tables import ablation_cells
 from sb3_grcpo.experiments.run import claim_cell
 from sb3_grcpo.hyperparams import safe_eval_kwargs
 from sb3_grcpo.optuna_storage import make_storage
+from sb3_grcpo.version import __version__
 
 BUDGET = 1000
 TINY = [
@@ -599,3 +600,32 @@ def test_a_folder_made_by_another_version_is_not_resumed_and_the_manifest_names_
     (old.root / MANIFEST_FILE).write_text(json.dumps(settings))
     with pytest.raises(ValueError, match=r"version: folder has '0\.0\.1'"):
         check_manifest(old, "train", write=False)
+
+
+def test_adopt_starts_a_folder_of_this_version_from_another_folders_sources(results, tmp_path, capsys):
+    """The sources and zero-shot cells come along (not retrained), the training cells do not; the manifest keeps the
+    old settings with this version, so a study runs there even when the old folder is another version's (and the
+    source stage finds its cells finished). A folder that holds a run is not adopted into."""
+    import shutil
+
+    shared, _, args = results
+    root = tmp_path / "old"
+    shutil.copytree(shared, root, ignore=shutil.ignore_patterns(LOCK_FILE))
+    old_manifest = json.loads((root / "manifest.json").read_text())
+    (root / "manifest.json").write_text(json.dumps({**old_manifest, "version": "0.0.1"}))  # another version's
+    new = tmp_path / "new"
+    assert run_cli("adopt", "--from", str(root), "--results-dir", str(new)) == 0
+    old_sources = sorted(p.relative_to(root) for p in (root / "source").rglob("*") if p.is_file())
+    assert old_sources and sorted(p.relative_to(new) for p in (new / "source").rglob("*") if p.is_file()) == old_sources
+    assert (new / "zero-shot").is_dir() and not (new / "train").exists()
+    manifest = json.loads((new / "manifest.json").read_text())
+    assert manifest["version"] == __version__ and "commit" in manifest
+    assert manifest["budgets"] == {"source": old_manifest["budgets"]["source"]}
+    assert manifest["overrides"] == old_manifest["overrides"]
+    moved = [a if a != str(shared) else str(new) for a in args]
+    assert run_cli("source", "--budget", str(BUDGET), *moved) == 0
+    assert "1 finished (skipped), 0 to run" in capsys.readouterr().out
+    assert run_cli("adopt", "--from", str(root), "--results-dir", str(new)) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert run_cli("adopt", "--from", str(tmp_path / "nothing"), "--results-dir", str(tmp_path / "other")) == 2
+    assert "no source cells" in capsys.readouterr().err

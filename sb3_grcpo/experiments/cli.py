@@ -10,6 +10,7 @@ Subcommands::
     sb3-grcpo robust     # PCPO across seeds beside the unconstrained TRPO (HopperLongLeg-v4)
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
+    sb3-grcpo adopt      # start a results folder from another's sources (and zero-shot cells), not retrained
     sb3-grcpo export-source  # write a source that ships with the package as a zip of your own (sb3_grcpo.sources)
 
 The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`). Every
@@ -40,7 +41,7 @@ from sb3_grcpo.experiments.config import (
     parse_overrides,
 )
 from sb3_grcpo.experiments.grid import run_grid, storage_spec
-from sb3_grcpo.experiments.manifest import check_manifest
+from sb3_grcpo.experiments.manifest import adopt_cells, check_manifest
 from sb3_grcpo.experiments.models import check_cell_budget
 from sb3_grcpo.experiments.run import quiet_warnings, run_cell
 
@@ -170,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="also a short clip per body (the source next to GRPCPO) in <out>/clips; needs MUJOCO_GL=egl headless",
     )
+
+    p = sub.add_parser(
+        "adopt",
+        help="start --results-dir from the source and zero-shot cells of another folder (of any version)",
+    )
+    p.add_argument("--from", dest="adopt_from", required=True, metavar="DIR", help="the results folder of the sources")
+    p.add_argument("--results-dir", required=True, help="the new results folder (must not hold a run)")
 
     p = sub.add_parser(
         "export-source",
@@ -329,6 +337,13 @@ def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -
     return path
 
 
+def cmd_adopt(args: argparse.Namespace) -> Path:
+    """``sb3-grcpo adopt``: :func:`~sb3_grcpo.experiments.manifest.adopt_cells`."""
+    adopt_cells(Path(args.adopt_from), Path(args.results_dir))
+    print(f"[adopt] {args.results_dir}: the sources of {args.adopt_from}", flush=True)
+    return Path(args.results_dir)
+
+
 def cmd_export_source(args: argparse.Namespace) -> Path:
     """``sb3-grcpo export-source``: :func:`~sb3_grcpo.sources.export`."""
     model, statistics = sources.export(args.env_id, args.out)
@@ -354,6 +369,7 @@ COMMANDS = {
     **{name: cmd_study for name in STUDIES},
     "report": cmd_report,
     "pipeline": cmd_pipeline,
+    "adopt": cmd_adopt,
     "export-source": cmd_export_source,
 }
 

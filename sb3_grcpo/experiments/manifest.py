@@ -10,11 +10,12 @@ algorithms' defaults may differ) is not resumed.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
 
-from sb3_grcpo.experiments.cells import Experiment
+from sb3_grcpo.experiments.cells import LOCK_FILE, Experiment
 from sb3_grcpo.experiments.config import ENV_VERSION
 from sb3_grcpo.experiments.files import write_json
 from sb3_grcpo.version import __version__
@@ -122,3 +123,35 @@ def check_manifest(experiment: Experiment, budget_group: str | None, write: bool
         root.mkdir(parents=True, exist_ok=True)
         write_json(root / MANIFEST_FILE, manifest)
     return manifest
+
+
+#: The cell kinds that no setting of the constrained algorithms touches (PPO sources, and their zero-shot evaluation),
+#: so a new folder can start from another folder's, made by another version of the package.
+ADOPTABLE_KINDS = ("source", "zero-shot")
+
+
+def adopt_cells(old_root: Path, new_root: Path) -> dict[str, Any]:
+    """Start ``new_root`` from the source and zero-shot cells of ``old_root``, so that they are not trained again.
+
+    The cells are copied, and the new manifest keeps the old one's protocol and overrides (the sources were trained
+    with them), the source budget, and this version and commit: the training cells made there are this version's.
+
+    :param old_root: a results folder with a manifest and source cells
+    :param new_root: a folder without a manifest or cells (created)
+    :return: the new manifest
+    :raises ValueError: when ``old_root`` has no manifest or no source cells, or ``new_root`` already holds a run
+    """
+    old_root, new_root = Path(old_root), Path(new_root)
+    manifest = read_manifest(old_root)
+    if manifest is None or not (old_root / "source").is_dir():
+        raise ValueError(f"{old_root} has no {MANIFEST_FILE} or no source cells to adopt: give a results folder of sources.")
+    if read_manifest(new_root) is not None or any(new_root.glob("*/*/*/seed*/result.json")):
+        raise ValueError(f"{new_root} already holds a run: adopt into a new --results-dir.")
+    for kind in ADOPTABLE_KINDS:
+        if (old_root / kind).is_dir():
+            shutil.copytree(old_root / kind, new_root / kind, ignore=shutil.ignore_patterns(LOCK_FILE))
+    budgets = {group: budget for group, budget in manifest.get("budgets", {}).items() if group == "source"}
+    kept = {key: value for key, value in manifest.items() if key not in ("update_defaults", *UNCOMPARED_SETTINGS)}
+    adopted = {**kept, "version": __version__, "commit": package_commit(), "budgets": budgets}
+    write_json(new_root / MANIFEST_FILE, adopted)
+    return adopted
