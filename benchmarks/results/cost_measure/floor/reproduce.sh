@@ -16,6 +16,8 @@
 # RESULTS (default runs/cost_measure_floor), SEEDS (default 0), OUT (default this folder). The protocol is the
 # cost-measure study's: 150k steps per cell, an evaluation every 10k steps x 5 episodes, 50 final episodes
 # (deterministic and stochastic), the committed 400k-step PPO sources.
+# The committed cells were made by sb3-grcpo 0.1.0 (their manifest.json), whose cross-fitted update applied PCPO's
+# test on each update; a run of this script trains this version's update in a new results folder.
 set -euo pipefail
 HERE="$(cd "$(dirname "$0")" && pwd)"
 cd "$HERE/../../../.."
@@ -23,12 +25,10 @@ RESULTS="${RESULTS:-runs/cost_measure_floor}"
 OUT="$(mkdir -p "${OUT:-$HERE}" && cd "${OUT:-$HERE}" && pwd)"
 PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
-source benchmarks/earlier_update.sh  # EARLIER: the overrides of the update these cells were made with (UPDATE=current: none)
-R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers 1 --budget 150000 --arms grpcpo grpcpo_rate "${EARLIER[@]}")
+R=(--results-dir "$RESULTS" --eval-freq 10000 --eval-episodes 5 --workers 1 --budget 150000 --arms grpcpo grpcpo_rate)
 if [[ "$PART" == all ]]; then
   mkdir -p "$RESULTS"
-  [ -f "$RESULTS/manifest.json" ] || cp benchmarks/results/evaluation/cells/manifest.json "$RESULTS/"
-  [ -d "$RESULTS/source" ] || cp -r benchmarks/results/evaluation/cells/source "$RESULTS/"
+  [ -f "$RESULTS/manifest.json" ] || "${S[@]}" adopt --from benchmarks/results/evaluation/cells --results-dir "$RESULTS"
   for seed in ${SEEDS:-0}; do
     "${S[@]}" measure --robots Hopper --variants ShortLeg --seeds "$seed" "${R[@]}"
     "${S[@]}" measure --robots Walker2d --variants LongLeg --seeds "$seed" "${R[@]}"

@@ -15,18 +15,18 @@ HERE="$(cd "$(dirname "$0")" && pwd)"
 cd "$HERE/../../../../.."
 PART="${PART:-all}"
 S=(python -m sb3_grcpo.experiments)
-# Each option's overrides, with the default of its day for the rest (PCPO's test on each update, which the 2x cap's
-# cells were made with; every_violation sets today's default itself), so that the folders resume.
-for option in "max_projection_kl_2x pcpo:max_projection_kl=0.02 pcpo:project_every_violation=False" \
-  "every_violation pcpo:project_every_violation=True"; do
+# Each option's overrides. The committed cells were made by sb3-grcpo 0.1.0 (their manifest.json): the 2x cap's with
+# PCPO's test on each update, every_violation's with every violated update projected, which this version's update
+# does itself (so its folder trains today's pcpo_rate); a run trains this version's update in a new results folder.
+for option in "max_projection_kl_2x pcpo:max_projection_kl=0.02" "every_violation"; do
   read -r name overrides <<<"$option"
-  args=(--override grpcpo:project_every_violation=False)
+  args=()
   for override in $overrides; do args+=(--override "$override"); done
   [[ " ${OPTIONS:-max_projection_kl_2x every_violation} " == *" $name "* ]] || continue
   results="runs/w2d_option_$name"
   if [[ "$PART" == all ]]; then
     "${S[@]}" compare --robots ${ROBOTS:-Walker2d} --variants ${VARIANTS:-LongLeg} --seeds ${SEEDS:-0} --methods pcpo_rate --budget 300000 \
-      --results-dir "$results" --eval-freq 25000 --eval-episodes 5 --workers 1 "${args[@]}"
+      --results-dir "$results" --eval-freq 25000 --eval-episodes 5 --workers 1 ${args[@]+"${args[@]}"}
     bash benchmarks/snapshot_cells.sh "$results" "$HERE/$name/cells"
   fi
   "${S[@]}" report --results-dir "$HERE/$name/cells" --out "$HERE/$name/report"
