@@ -98,18 +98,8 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 "pcpo",
                 {**RATE, "projection_estimate": "in_sample"},
                 description=(
-                    "PCPO from scratch, rate measure, the projection decided in sample (projection_estimate='in_sample': "
-                    "the papers' form and this package's earlier update)"
-                ),
-            ),
-            Arm(
-                "pcpo_rate_cross_fit_test",
-                "pcpo",
-                "pcpo",
-                {**RATE, "projection_estimate": "cross_fit_test"},
-                description=(
-                    "PCPO from scratch, rate measure, the projection decided cross-fitted and its correction sized in "
-                    "sample (projection_estimate='cross_fit_test')"
+                    "PCPO from scratch, rate measure, the projection decided in sample with PCPO's test "
+                    "(projection_estimate='in_sample': the papers' form)"
                 ),
             ),
             Arm(
@@ -120,16 +110,6 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 description=(
                     "PCPO from scratch, rate measure, the limit held by the measured rate plus one standard error "
                     "(cost_confidence_sigmas=1: an upper confidence bound)"
-                ),
-            ),
-            Arm(
-                "pcpo_rate_every_violation",
-                "pcpo",
-                "pcpo",
-                {**RATE, "project_every_violation": True},
-                description=(
-                    "PCPO from scratch, rate measure, every violated update projected, a predicted help of the reward "
-                    "step not counted (project_every_violation=True)"
                 ),
             ),
             Arm(
@@ -294,9 +274,7 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                     "pcpo",
                     "pcpo_rate_in_sample",
                     "pcpo_rate",
-                    "pcpo_rate_cross_fit_test",
                     "pcpo_rate_confident",
-                    "pcpo_rate_every_violation",
                 ),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),

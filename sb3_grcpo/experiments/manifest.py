@@ -27,8 +27,12 @@ UNCOMPARED_SETTINGS = ("budgets", "commit")
 
 
 def package_commit() -> str | None:
-    """:return: the git commit of the package's checkout (with ``+dirty`` for uncommitted changes), None when the
-    package is not run from a git checkout (an installed wheel)."""
+    """
+    The git commit of the package's checkout, for the manifest.
+
+    :return: the commit (with ``+dirty`` for uncommitted changes), None when the package is not run from a git
+        checkout (an installed wheel)
+    """
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(
