@@ -368,7 +368,7 @@ def test_a_source_that_never_incurs_cost_gets_the_no_cost_limit_and_the_chain_fo
     with pytest.warns(UserWarning) as caught:
         model.learn(200 * 60)
     messages = [str(w.message) for w in caught]
-    assert any("no worse than" in m and issubclass(w.category, RuntimeWarning) for m, w in zip(messages, caught))
+    assert any("no worse than" in m and issubclass(w.category, RuntimeWarning) for m, w in zip(messages, caught, strict=True))
     assert sum("Phase 1 saw (almost) no cost" in m for m in messages) == 1
     resolution = 1.0 / model.n_steps
     reference_steps = int(sum(model.reference_lengths))

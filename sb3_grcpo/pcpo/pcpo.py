@@ -1,6 +1,5 @@
 import copy
 import math
-from collections import deque
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -12,30 +11,22 @@ from gymnasium import spaces
 from sb3_contrib.common.utils import flat_grad
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.distributions import kl_divergence
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
-from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
 from sb3_grcpo.common.buffers import CostRolloutBuffer, CostRolloutBufferSamples, cross_fit_halves
-from sb3_grcpo.common.constraints import AbsoluteCostConstraint, CostConstraint
+from sb3_grcpo.common.checks import check_cost_limits
+from sb3_grcpo.common.constraints import CostConstraint
+from sb3_grcpo.common.cost_rollouts import CostRolloutMixin
 from sb3_grcpo.common.costs import (
     DEFAULT_COST_MEASURE,
-    CostEpisode,
-    CostMeasurement,
-    EpisodeCostTracker,
-    check_cost_measure,
     confident_cost,
     env_horizon,
-    measure_cost,
-    read_costs,
-    summarize_episodes,
 )
 from sb3_grcpo.common.fisher import GaussianFisherProduct, gaussian_mlp_layers
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
@@ -143,7 +134,7 @@ def line_search_accepts(
     return projection_active or reward_improvement > 0.0
 
 
-class PCPO(OnPolicyAlgorithm):
+class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     """
     Projection-based Constrained Policy Optimization (PCPO), Yang et al., ICLR 2020.
 
@@ -235,8 +226,6 @@ class PCPO(OnPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
-    #: Whether the constraint is the absolute ``cost_limit`` / ``cost_rate_limit`` (GRPCPO's is relative).
-    uses_cost_limit: ClassVar[bool] = True
     policy: CostActorCriticPolicy
     rollout_buffer: CostRolloutBuffer
     constraint: CostConstraint
@@ -278,8 +267,7 @@ class PCPO(OnPolicyAlgorithm):
     ):
         if projection not in PROJECTIONS:
             raise ValueError(f"Unknown projection {projection!r}: use 'kl' (the default) or 'l2'.")
-        if not math.isfinite(cost_limit) or cost_limit < 0:
-            raise ValueError(f"cost_limit must be a finite episode cost >= 0, got {cost_limit!r}.")
+        check_cost_limits(cost_limit, cost_measure, cost_rate_limit)
         if target_kl <= 0:
             raise ValueError(f"target_kl must be > 0, got {target_kl!r}.")
         if projection_estimate not in PROJECTION_ESTIMATES:
@@ -294,9 +282,6 @@ class PCPO(OnPolicyAlgorithm):
                 f"cost_confidence_sigmas must be a finite number of standard errors >= 0 (0: the papers' form), got "
                 f"{cost_confidence_sigmas!r}."
             )
-        check_cost_measure(cost_measure)
-        if cost_rate_limit is not None and (not math.isfinite(cost_rate_limit) or cost_rate_limit < 0):
-            raise ValueError(f"cost_rate_limit must be a finite cost per step >= 0, or None; got {cost_rate_limit!r}.")
         self.source = None if source is None else str(source)
         source_model = None
         # A model built from a source without an env: the checkpoint its first env (set_env) must fit.
@@ -368,17 +353,8 @@ class PCPO(OnPolicyAlgorithm):
         self.n_critic_updates = n_critic_updates
         self.cost_confidence_sigmas = cost_confidence_sigmas
         self.normalize_advantage = normalize_advantage
-        # The finished episodes, and the episodes in progress (running cost and length per env).
-        self.ep_cost_buffer: deque[CostEpisode] | None = None
-        self._cost_tracker: EpisodeCostTracker | None = None
-        # The current rollout: its summed raw cost, its steps, the episodes that finished in it, and its steps cut
-        # at episode ends into (cost, steps) segments (the units of the rate's standard error).
-        self._rollout_cost = 0.0
-        self._rollout_steps = 0
-        self._rollout_episodes: list[CostEpisode] = []
-        self._rollout_segments: list[tuple[float, int]] = []
+        self._init_cost_accounting()
         self._n_rejected_updates = 0
-        self._constraint_state: dict[str, Any] = {}
         if _init_setup_model:
             self._setup_model()
             if source_model is not None:
@@ -462,30 +438,6 @@ class PCPO(OnPolicyAlgorithm):
         self._pending_target_env = None
 
     # ------------------------------------------------------------------ set-up
-    _RATE_LIMIT_NEEDED = (
-        "cost_measure='rate' needs a limit per step: pass cost_rate_limit=..., or give the env a time limit "
-        "(gymnasium's TimeLimit / max_episode_steps; the limit is then cost_limit / H)."
-    )
-
-    @property
-    def _awaits_cost_rate_limit(self) -> bool:
-        """Whether the rate limit ``cost_limit / H`` is still to be set (a model built without an env)."""
-        return self.uses_cost_limit and self.cost_measure == "rate" and self.cost_rate_limit is None
-
-    def _set_rate_limit_from_horizon(self) -> None:
-        """For ``cost_measure="rate"`` without ``cost_rate_limit``: set it to ``cost_limit / cost_horizon``."""
-        if not self._awaits_cost_rate_limit:
-            return
-        if self.cost_horizon is None:
-            raise ValueError(self._RATE_LIMIT_NEEDED)
-        self.cost_rate_limit = self.cost_limit / self.cost_horizon
-
-    def _install_constraint(self) -> None:
-        """Build the constraint and restore its saved state."""
-        self.constraint = self._build_constraint()
-        if self._constraint_state:
-            self.constraint.load_state(self._constraint_state)
-
     def _setup_model(self) -> None:
         super()._setup_model()
         if not self._awaits_cost_rate_limit:  # else the limit, and so the constraint, comes with set_env's env
@@ -493,18 +445,6 @@ class PCPO(OnPolicyAlgorithm):
         if self._pending_target_env is not None and self.env is not None:
             # SB3's load(path, env) of a model saved before it had an env: that env is its target env.
             self.set_env(self.env)
-
-    def _build_constraint(self) -> CostConstraint:
-        """:return: the constraint the update projects onto (PCPO: ``J_c <= cost_limit`` or ``rate <= cost_rate_limit``)."""
-        return AbsoluteCostConstraint(self.constrained_limit)
-
-    @property
-    def constrained_limit(self) -> float:
-        """The absolute limit in the units of ``cost_measure``: ``cost_limit`` or ``cost_rate_limit``."""
-        if self.cost_measure == "rate":
-            assert self.cost_rate_limit is not None
-            return self.cost_rate_limit
-        return self.cost_limit
 
     @property
     def projection_kl_bound(self) -> float:
@@ -515,174 +455,6 @@ class PCPO(OnPolicyAlgorithm):
         # The constraint is rebuilt from the saved hyperparameters; its mutable state travels in
         # ``_constraint_state``.
         return [*super()._excluded_save_params(), "constraint"]
-
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        resets_env = reset_num_timesteps or self._last_obs is None
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        n_envs = self.env.num_envs if self.env is not None else 1
-        if resets_env or self._cost_tracker is None or self._cost_tracker.n_envs != n_envs:
-            self._cost_tracker = EpisodeCostTracker(n_envs)
-        if self.ep_cost_buffer is None or reset_num_timesteps:
-            self.ep_cost_buffer = deque(maxlen=self._stats_window_size)
-        return result
-
-    # ------------------------------------------------------------------ rollouts
-    def collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        rollout_buffer: RolloutBuffer,
-        n_rollout_steps: int,
-    ) -> bool:
-        """
-        Collect experiences with the current policy into a :class:`CostRolloutBuffer`, reading each
-        step's ``info["cost"]``. As SB3's, plus costs, cost bootstrapping on time-outs (and, for the
-        "rate" measure, on terminations: from the next episode's first state) and the cost accounting
-        that J_c or the rate is measured on.
-
-        :param env: The training environment
-        :param callback: Callback called at each step (and at the beginning and end of the rollout)
-        :param rollout_buffer: Buffer to fill with rollouts
-        :param n_rollout_steps: Number of experiences to collect per environment
-        :return: True if ``n_rollout_steps`` were collected, False if a callback stopped the rollout
-        """
-        assert self._last_obs is not None, "No previous observation was provided"
-        assert isinstance(rollout_buffer, CostRolloutBuffer), "PCPO needs a CostRolloutBuffer"
-        assert self._cost_tracker is not None and self.ep_cost_buffer is not None
-        self.policy.set_training_mode(False)
-
-        n_steps = 0
-        rollout_buffer.reset()
-        self._rollout_cost, self._rollout_steps, self._rollout_episodes = 0.0, 0, []
-        segment_cost, segment_steps = np.zeros(env.num_envs), np.zeros(env.num_envs, dtype=np.int64)
-        self._rollout_segments = []
-        draws: list[th.Tensor] = []  # what the actions' log-probabilities are computed from (sample_actions)
-        if self.use_sde:
-            self.policy.reset_noise(env.num_envs)
-
-        callback.on_rollout_start()
-
-        while n_steps < n_rollout_steps:
-            if self.use_sde and self.sde_sample_freq > 0 and n_steps % self.sde_sample_freq == 0:
-                self.policy.reset_noise(env.num_envs)
-
-            with th.no_grad():
-                # Only the actor runs per step; the critics and the log-probabilities are computed once, batched,
-                # after the rollout.
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # type: ignore[arg-type]
-                actions_tensor, step_draws = self.policy.sample_actions(obs_tensor)
-            draws.append(step_draws)
-            actions = actions_tensor.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
-
-            clipped_actions = actions
-            if isinstance(self.action_space, spaces.Box):
-                if self.policy.squash_output:
-                    clipped_actions = self.policy.unscale_action(clipped_actions)
-                else:
-                    clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
-
-            new_obs, rewards, dones, infos = env.step(clipped_actions)
-            costs = read_costs(infos, env)
-
-            self.num_timesteps += env.num_envs
-
-            callback.update_locals(locals())
-            if not callback.on_step():
-                return False
-
-            self._update_info_buffer(infos, dones)
-            finished = self._cost_tracker.step(costs, dones)
-            self.ep_cost_buffer.extend(finished)
-            self._rollout_episodes.extend(finished)
-            self._rollout_cost += float(costs.sum())
-            self._rollout_steps += env.num_envs
-            segment_cost += costs
-            segment_steps += 1
-            for index in np.flatnonzero(dones):
-                self._rollout_segments.append((float(segment_cost[index]), int(segment_steps[index])))
-                segment_cost[index], segment_steps[index] = 0.0, 0
-            n_steps += 1
-
-            if isinstance(self.action_space, spaces.Discrete):
-                actions = actions.reshape(-1, 1)
-
-            # Time-outs: bootstrap reward and cost with the critics (see SB3 GitHub issue #633).
-            for idx, done in enumerate(dones):
-                if (
-                    done
-                    and infos[idx].get("terminal_observation") is not None
-                    and infos[idx].get("TimeLimit.truncated", False)
-                ):
-                    terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
-                    with th.no_grad():
-                        terminal_value, terminal_cost_value = self.policy.predict_values_and_cost_values(terminal_obs)  # type: ignore[arg-type]
-                    rewards[idx] += self.gamma * terminal_value.item()
-                    costs[idx] += self.gamma * terminal_cost_value.item()
-                elif done and self.cost_measure == "rate":
-                    # A termination does not end the cost process: it goes on from the next episode's first
-                    # state (new_obs after the auto-reset), so the cost advantages do not reward falling.
-                    reset_obs = self.policy.obs_to_tensor(new_obs[idx])[0]
-                    with th.no_grad():
-                        costs[idx] += self.gamma * self.policy.predict_cost_values(reset_obs).item()  # type: ignore[arg-type]
-
-            rollout_buffer.add(
-                self._last_obs,  # type: ignore[arg-type]
-                actions,
-                rewards,
-                self._last_episode_starts,  # type: ignore[arg-type]
-                None,
-                None,
-                cost=costs,
-            )
-            self._last_obs = new_obs  # type: ignore[assignment]
-            self._last_episode_starts = dones
-
-        self._rollout_segments.extend(
-            (float(cost), int(steps)) for cost, steps in zip(segment_cost, segment_steps, strict=True) if steps > 0
-        )
-        with th.no_grad():
-            rollout_buffer.set_log_probs(self.policy.log_prob_of_draws(th.cat(draws)))
-        self._evaluate_critics(rollout_buffer, new_obs, dones)
-
-        callback.update_locals(locals())
-        callback.on_rollout_end()
-        return True
-
-    def _evaluate_critics(self, rollout_buffer: CostRolloutBuffer, last_obs: np.ndarray, dones: np.ndarray) -> None:
-        """Both critics on every stored observation and the last one, in one pass; then GAE."""
-        n_stored = rollout_buffer.buffer_size * rollout_buffer.n_envs
-        stored = rollout_buffer.observations.reshape((n_stored, *rollout_buffer.obs_shape))
-        all_obs = np.concatenate([stored, np.asarray(last_obs).reshape((rollout_buffer.n_envs, *rollout_buffer.obs_shape))])
-        with th.no_grad():
-            values, cost_values = self.policy.predict_values_and_cost_values(obs_as_tensor(all_obs, self.device))
-        values, cost_values = values.flatten(), cost_values.flatten()
-        rollout_buffer.set_values(values[:n_stored].cpu().numpy(), cost_values[:n_stored].cpu().numpy())
-        rollout_buffer.compute_returns_and_advantage(
-            last_values=values[n_stored:], dones=dones, last_cost_values=cost_values[n_stored:]
-        )
-
-    def cost_measurement(self) -> CostMeasurement:
-        """
-        The current policy's cost in the units of ``cost_measure``, measured on the last rollout (see
-        :func:`~sb3_grcpo.common.costs.measure_cost`): the episode measure rests on the episodes that finished in it.
-        """
-        assert self._cost_tracker is not None
-        horizon = self.cost_horizon if self.cost_horizon is not None else float(np.mean(self._cost_tracker.running_length))
-        return measure_cost(
-            self.cost_measure,
-            self._rollout_cost,
-            max(self._rollout_steps, 1),
-            self._rollout_episodes,
-            horizon,
-            self._rollout_segments,
-        )
 
     # ------------------------------------------------------------------ update
     def _actor_parameters(
@@ -904,17 +676,6 @@ class PCPO(OnPolicyAlgorithm):
         signal_share = s_kl / s_in_sample if s_in_sample > 0.0 else math.nan
         return ConstraintEstimates(r, s, r_in_sample, signal_share), p
 
-    def _log_update(self, values: dict[str, float | str]) -> None:
-        """Record one update's figures as ``train/<name>``, then the constraint's own, the action std and the
-        update count (text and counts stay out of tensorboard, as in SB3's algorithms)."""
-        for name, value in values.items():
-            self.logger.record(f"train/{name}", value, exclude="tensorboard" if isinstance(value, str) else None)
-        for key, value in self.constraint.log_values().items():
-            self.logger.record(key, value)
-        if hasattr(self.policy, "log_std"):
-            self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-
     def _backtrack(
         self, terms: PolicyGradients, step: th.Tensor, kl_bound: float, projection_active: bool, recovery: bool
     ) -> tuple[float, float]:
@@ -1001,15 +762,6 @@ class PCPO(OnPolicyAlgorithm):
                 optimizer.step()
                 losses.append(loss.item())
         return float(np.mean(losses)) if losses else math.nan
-
-    # ------------------------------------------------------------------ logging
-    def dump_logs(self, iteration: int = 0) -> None:
-        if self.ep_cost_buffer:
-            stats = summarize_episodes([e.cost for e in self.ep_cost_buffer], [e.length for e in self.ep_cost_buffer])
-            self.logger.record("rollout/ep_cost_mean", stats["mean_cost"])
-            self.logger.record("rollout/violation_rate", stats["violation_rate"])
-            self.logger.record("rollout/step_violation_rate", stats["step_violation_rate"])
-        super().dump_logs(iteration)
 
     def learn(
         self: SelfPCPO,

@@ -1,11 +1,9 @@
-from collections import deque
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import explained_variance
@@ -14,15 +12,12 @@ from torch.nn import functional as F
 from sb3_grcpo.common.buffers import CostRolloutBuffer
 from sb3_grcpo.common.checks import check_cost_limits
 from sb3_grcpo.common.constraints import AbsoluteCostConstraint
+from sb3_grcpo.common.cost_rollouts import CostRolloutMixin
 from sb3_grcpo.common.costs import (
     DEFAULT_COST_MEASURE,
-    CostEpisode,
-    EpisodeCostTracker,
     env_horizon,
-    record_episode_costs,
 )
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
-from sb3_grcpo.pcpo.pcpo import PCPO
 from sb3_grcpo.ppolag.pid import PIDGains, PIDLagrangian, lagrangian_advantages
 
 SelfPPOLag = TypeVar("SelfPPOLag", bound="PPOLag")
@@ -42,7 +37,7 @@ def clipped_values(values: th.Tensor, old_values: th.Tensor, clip_range: float |
     return old_values + th.clamp(values - old_values, -clip_range, clip_range)
 
 
-class PPOLag(PPO):
+class PPOLag(CostRolloutMixin, PPO):
     """
     PPO-Lagrangian with a PID multiplier: PPO (clip version) whose policy loss is the clipped surrogate of
     ``(A_r - lambda A_c) / (1 + lambda)``, with the multiplier lambda updated once per rollout by the PID
@@ -109,26 +104,10 @@ class PPOLag(PPO):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
-    #: Whether the limit is the absolute ``cost_limit`` / ``cost_rate_limit`` (read by PCPO's rate-limit set-up).
-    uses_cost_limit: ClassVar[bool] = True
     policy: CostActorCriticPolicy
     rollout_buffer: CostRolloutBuffer
     multiplier: PIDLagrangian
-
     constraint: AbsoluteCostConstraint
-
-    # PCPO's rollout with its cost accounting and cost measurement, its limit (the rate limit from the env's horizon,
-    # the absolute constraint) and its update log: shared, not copied
-    collect_rollouts = PCPO.collect_rollouts
-    _evaluate_critics = PCPO._evaluate_critics
-    cost_measurement = PCPO.cost_measurement
-    _RATE_LIMIT_NEEDED = PCPO._RATE_LIMIT_NEEDED
-    _awaits_cost_rate_limit = PCPO._awaits_cost_rate_limit
-    _set_rate_limit_from_horizon = PCPO._set_rate_limit_from_horizon
-    constrained_limit = PCPO.constrained_limit
-    _build_constraint = PCPO._build_constraint
-    _install_constraint = PCPO._install_constraint
-    _log_update = PCPO._log_update
 
     def __init__(
         self,
@@ -213,16 +192,7 @@ class PPOLag(PPO):
                     "H to put the rate on that scale: give the env a time limit (gymnasium's TimeLimit / "
                     "max_episode_steps), or use cost_measure='episode'."
                 )
-        # The finished episodes, and the episodes in progress (running cost and length per env).
-        self.ep_cost_buffer: deque[CostEpisode] | None = None
-        self._cost_tracker: EpisodeCostTracker | None = None
-        # The current rollout: its summed raw cost, its steps, the episodes that finished in it, and its steps cut
-        # at episode ends into (cost, steps) segments.
-        self._rollout_cost = 0.0
-        self._rollout_steps = 0
-        self._rollout_episodes: list[CostEpisode] = []
-        self._rollout_segments: list[tuple[float, int]] = []
-        self._constraint_state: dict[str, Any] = {}
+        self._init_cost_accounting()
         self._multiplier_state: dict[str, Any] = {}
         if _init_setup_model:
             self._setup_model()
@@ -238,23 +208,6 @@ class PPOLag(PPO):
         # The constraint and the multiplier are rebuilt from the saved hyperparameters; the multiplier's state travels
         # in ``_multiplier_state``.
         return [*super()._excluded_save_params(), "constraint", "multiplier"]
-
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        resets_env = reset_num_timesteps or self._last_obs is None
-        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        n_envs = self.env.num_envs if self.env is not None else 1
-        if resets_env or self._cost_tracker is None or self._cost_tracker.n_envs != n_envs:
-            self._cost_tracker = EpisodeCostTracker(n_envs)
-        if self.ep_cost_buffer is None or reset_num_timesteps:
-            self.ep_cost_buffer = deque(maxlen=self._stats_window_size)
-        return result
 
     @property
     def episode_scale(self) -> float:
@@ -372,10 +325,6 @@ class PPOLag(PPO):
                 **{f"pid_{name}": value for name, value in self.multiplier.terms().items()},
             }
         )
-
-    def dump_logs(self, iteration: int = 0) -> None:
-        record_episode_costs(self.logger, self.ep_cost_buffer or ())
-        super().dump_logs(iteration)
 
     def learn(
         self: SelfPPOLag,
