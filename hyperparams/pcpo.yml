@@ -3,7 +3,7 @@
 # episode, KL projection, trust region 0.01, 2048 steps per update.
 #
 # The cost measure: PCPO constrains the mean cost per step by default (the limit: `cost_rate_limit`, or
-# `cost_limit` over the env's horizon, `cost_horizon`: 25 per 1000-step episode is 0.025 per step);
+# `cost_limit` over the env's horizon H, its time limit: 25 per 1000-step episode is 0.025 per step);
 # `cost_measure: 'episode'` in an entry constrains the mean episode cost instead (the paper's form, which a
 # policy can meet by falling sooner).
 #
