@@ -41,7 +41,7 @@ def experiment(tmp_path_factory):
     return experiment
 
 
-@pytest.mark.parametrize("name", list(ARMS))
+@pytest.mark.parametrize("name", [name for name, spec in ARMS.items() if spec.retired_in is None])
 def test_every_registered_arm_builds_from_its_entry_and_runs_one_update(experiment, name):
     spec = ARMS[name]
     model, info = build_model(experiment, ENV, name, 0)
@@ -106,3 +106,17 @@ def test_a_users_hyperparameter_folder_replaces_the_packages_file_of_each_algori
     model.get_env().close()
     with pytest.raises(FileNotFoundError, match="is not a folder"):
         method_settings("pcpo", ENV, hyperparams_dir=tmp_path / "missing")
+
+
+def test_a_retired_arm_is_reported_not_run(experiment):
+    """A retired arm stays in its study (the report shows its committed cells) but is not among the arms a command
+    runs, and building its model says why."""
+    from sb3_grcpo.experiments.arms import STUDIES
+
+    retired = [name for name, spec in ARMS.items() if spec.retired_in is not None]
+    assert retired
+    for name in retired:
+        studies = [study for study in STUDIES.values() if name in study.arms]
+        assert studies and all(name not in study.runnable_arms for study in studies)
+        with pytest.raises(ValueError, match=f"{name}' was retired in sb3-grcpo"):
+            build_model(experiment, ENV, name, 0)

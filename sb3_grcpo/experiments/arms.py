@@ -42,6 +42,8 @@ class Arm:
     :param limit_from: the GRPCPO arm whose Phase-1 reference quantile at delta_target (same env and seed) is
         this arm's absolute limit; None: the limit of the settings (or none, for PPO and TRPO)
     :param description: what the arm is, in one line (the report's tables and the CLI's help)
+    :param retired_in: None for an arm that runs; else the package version that retired it: its committed cells were
+        made by an earlier version with settings this one no longer has, so it is reported, not run
     """
 
     name: str
@@ -51,6 +53,7 @@ class Arm:
     start: str = "scratch"
     limit_from: str | None = None
     description: str = ""
+    retired_in: str | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ARM_ALGOS:
@@ -98,9 +101,20 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 "pcpo",
                 {**RATE, "projection_estimate": "in_sample"},
                 description=(
-                    "PCPO from scratch, rate measure, the projection decided in sample with PCPO's test "
-                    "(projection_estimate='in_sample': the papers' form)"
+                    "PCPO from scratch, rate measure, the projection decided in sample (projection_estimate='in_sample': "
+                    "the papers' form and this package's earlier update)"
                 ),
+            ),
+            Arm(
+                "pcpo_rate_cross_fit_test",
+                "pcpo",
+                "pcpo",
+                {**RATE, "projection_estimate": "cross_fit_test"},
+                description=(
+                    "PCPO from scratch, rate measure, the projection decided cross-fitted and its correction sized in "
+                    "sample (projection_estimate='cross_fit_test')"
+                ),
+                retired_in="0.2.0",
             ),
             Arm(
                 "pcpo_rate_confident",
@@ -111,6 +125,17 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                     "PCPO from scratch, rate measure, the limit held by the measured rate plus one standard error "
                     "(cost_confidence_sigmas=1: an upper confidence bound)"
                 ),
+            ),
+            Arm(
+                "pcpo_rate_every_violation",
+                "pcpo",
+                "pcpo",
+                {**RATE, "project_every_violation": True},
+                description=(
+                    "PCPO from scratch, rate measure, every violated update projected, a predicted help of the reward "
+                    "step not counted (project_every_violation=True)"
+                ),
+                retired_in="0.2.0",
             ),
             Arm(
                 "grpcpo",
@@ -217,6 +242,11 @@ class Study:
         object.__setattr__(self, "default_arms", self.default_arms or self.arms)
         object.__setattr__(self, "own_arms", self.own_arms or self.arms)
 
+    @property
+    def runnable_arms(self) -> tuple[str, ...]:
+        """The arms a command can run: all but the retired ones (:attr:`Arm.retired_in`)."""
+        return tuple(arm for arm in self.arms if ARMS[arm].retired_in is None)
+
     def describe(self) -> dict[str, str]:
         """arm -> its line in this study (in the table's order)."""
         return {arm: self.descriptions.get(arm, ARMS[arm].description) for arm in self.arms}
@@ -274,7 +304,9 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                     "pcpo",
                     "pcpo_rate_in_sample",
                     "pcpo_rate",
+                    "pcpo_rate_cross_fit_test",
                     "pcpo_rate_confident",
+                    "pcpo_rate_every_violation",
                 ),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),

@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
             dest="arms",
             nargs="+",
             default=list(study.default_arms),
-            help=f"any of {' '.join(study.arms)}; default {' '.join(study.default_arms)} (on {variants})",
+            help=f"any of {' '.join(study.runnable_arms)}; default {' '.join(study.default_arms)} (on {variants})",
         )
 
     p = sub.add_parser("report", help="tables, PNG learning curves and a markdown report from the finished cells")
@@ -312,7 +312,7 @@ def run_study(study: Study, args: argparse.Namespace, experiment: Experiment) ->
     the reference quantile) runs in a second stage after the GRPCPO cell it takes its limit from (added to the
     first stage when not asked for)."""
     what = {"compare": "method", "ablate": "ablation arm", "measure": "cost-measure arm"}.get(study.name, f"{study.name} arm")
-    arms = check_methods(args.arms, study.arms, what=what)
+    arms = check_methods(args.arms, study.runnable_arms, what=what)
     needed = [DEPENDENT_ARMS[a] for a in arms if a in DEPENDENT_ARMS]
     first = list(dict.fromkeys([a for a in arms if a not in DEPENDENT_ARMS] + needed))
     second = [a for a in arms if a in DEPENDENT_ARMS]

@@ -44,6 +44,11 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
     :raises FileNotFoundError: when an arm from the source lacks its source, or a dependent arm its GRPCPO cell
     """
     spec = arm(method)
+    if spec.retired_in is not None:
+        raise ValueError(
+            f"The arm {method!r} was retired in sb3-grcpo {spec.retired_in}: its committed cells were made by an earlier "
+            "version, with settings this one no longer has, so it is reported, not run. Run another of the study's arms."
+        )
     settings = arm_settings(experiment, env, spec)
     allowed = algo_parameters(spec.algo)
     kwargs: dict[str, Any] = {k: v for k, v in settings.kwargs.items() if k in allowed}
