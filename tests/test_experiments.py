@@ -521,7 +521,7 @@ def test_a_yml_entry_can_choose_the_cost_measure(tmp_path):
 
     for algo in ("pcpo", "grpcpo"):
         entries = read_entries(hyperparams_file(algo))
-        entry = {**entries[ENV], "cost_measure": "rate", "cost_rate_limit": 0.02, "cost_horizon": 1000}
+        entry = {**entries[ENV], "cost_measure": "rate", "cost_rate_limit": 0.02}
         (tmp_path / f"{algo}.yml").write_text(yaml.safe_dump({ENV: entry}))
         settings = load_settings(algo, ENV, tmp_path)
         assert settings.kwargs["cost_measure"] == "rate" and settings.kwargs["cost_rate_limit"] == 0.02
