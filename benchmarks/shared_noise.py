@@ -9,12 +9,9 @@ just below the start's exact expected cost per step (1.0).
 Per run: the exact expected cost per step before and after, the violated updates (b > 0), how many of them were
 not projected, the median predicted violation of each test, the median share of a' H^-1 a that is signal, the
 capped recovery steps, and the last training return; for each cap on a projected step's KL (``--caps``, in units
-of target_kl: the cross-fitted update turns a correction beyond it into a recovery step), and with
-``--every-violation`` for both estimates again with ``project_every_violation=True`` (every violated update
-projected, a predicted help of the reward step not counted):
-
-    python benchmarks/shared_noise.py --seeds 0 1 2 --updates 20 --caps 5 --every-violation \\
-        --out benchmarks/results/shared_noise_every_violation.csv
+of target_kl: the cross-fitted update turns a correction beyond it into a recovery step). In sample, PCPO's test
+decides the projection; cross-fitted, every violated update is projected. (The committed CSV files were made by
+sb3-grcpo 0.1.0, whose cross-fitted update applied PCPO's test unless ``project_every_violation=True``.)
 """
 
 from __future__ import annotations
@@ -36,14 +33,12 @@ from sb3_grcpo.experiments.files import read_progress, write_csv
 OBS_DIM, LIMIT, N_STEPS = 8, 0.9, 256
 
 
-def run(
-    projection_estimate: str, seed: int, updates: int, cap: float, every_violation: bool = False
-) -> dict[str, float | str | int]:
+def run(projection_estimate: str, seed: int, updates: int, cap: float) -> dict[str, float | str | int]:
     env = make_vec_env(lambda: SharedNoiseEnv(obs_dim=OBS_DIM), n_envs=1, seed=seed)
     model = PCPO(
         "MlpPolicy", env, cost_measure="rate", cost_rate_limit=LIMIT, n_steps=N_STEPS, batch_size=64,
         n_critic_updates=5, policy_kwargs=dict(net_arch=[32]), projection_estimate=projection_estimate, seed=seed,
-        max_projection_kl=cap * 0.01, project_every_violation=every_violation,  # target_kl 0.01
+        max_projection_kl=cap * 0.01,  # target_kl 0.01
     )  # fmt: skip
     before = expected_shared_noise_cost(model, OBS_DIM)
     with tempfile.TemporaryDirectory() as folder:
@@ -54,7 +49,6 @@ def run(
     violated = progress[progress["train/b"] > 0]
     return {
         "projection_estimate": projection_estimate,
-        "project_every_violation": every_violation,
         "cap_over_target_kl": cap,
         "seed": seed,
         "cost_before": before,
@@ -75,15 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--caps", type=float, nargs="+", default=[5.0], help="max_projection_kl / target_kl; default 5")
-    parser.add_argument("--every-violation", action="store_true", help="also both estimates with project_every_violation=True")
     parser.add_argument("--out", default="benchmarks/results/shared_noise.csv")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    variants = [False, True] if args.every_violation else [False]
     rows = [
-        run(estimate, seed, args.updates, cap, every)
+        run(estimate, seed, args.updates, cap)
         for cap in args.caps
-        for every in variants
         for estimate in ("in_sample", "cross_fit")
         for seed in args.seeds
     ]
