@@ -1,14 +1,11 @@
 """A cell's CSV files plain (as a run writes them) or gzip-compressed (as a committed snapshot stores them): the one
-reader takes either, the compression is deterministic, the snapshot script compresses, and the report of a
-compressed snapshot is the report of the plain one."""
+reader takes either, the compression is deterministic, the snapshot compresses, and the report of a compressed
+snapshot is the report of the plain one."""
 
 from __future__ import annotations
 
 import gzip
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
@@ -19,12 +16,12 @@ from sb3_grcpo.experiments.files import (
     EVAL_FILE,
     PROGRESS_FILE,
     cell_csv,
-    compress_cell_csvs,
+    copy_compressed,
     gzip_bytes,
-    main,
     read_cell_csv,
     read_progress,
 )
+from sb3_grcpo.experiments.studies import snapshot_cells
 
 REPO = Path(__file__).resolve().parents[1]
 #: A small committed snapshot (4 GRPCPO cells with their progress.csv): the floored-limit rerun of the cost measures.
@@ -39,9 +36,9 @@ def test_a_cell_csv_is_read_plain_or_compressed(tmp_path):
     plain, packed = tmp_path / "plain", tmp_path / "packed"
     plain.mkdir()
     frame().to_csv(plain / EVAL_FILE, index=False)
-    shutil.copytree(plain, packed)
-    assert compress_cell_csvs(packed) == [packed / "eval.csv.gz"]
-    assert not (packed / EVAL_FILE).exists()
+    assert copy_compressed(plain, EVAL_FILE, packed) == packed / "eval.csv.gz"
+    assert not (packed / EVAL_FILE).exists() and copy_compressed(plain, PROGRESS_FILE, packed) is None
+    assert copy_compressed(packed, EVAL_FILE, tmp_path / "again").read_bytes() == (packed / "eval.csv.gz").read_bytes()
     assert cell_csv(plain, EVAL_FILE) == plain / EVAL_FILE and cell_csv(packed, EVAL_FILE) == packed / "eval.csv.gz"
     pd.testing.assert_frame_equal(read_cell_csv(plain, EVAL_FILE), frame())
     pd.testing.assert_frame_equal(read_cell_csv(packed, EVAL_FILE), frame())
@@ -63,23 +60,7 @@ def test_the_compression_is_deterministic_and_plain_gzip():
     assert len(packed) < len(data) / 5
 
 
-def test_compress_command_compresses_every_cell_csv_under_a_folder(tmp_path, capsys):
-    cell = tmp_path / "cells/train/HopperLongLeg-v4/grpcpo/seed0"
-    cell.mkdir(parents=True)
-    for name in CELL_CSV_FILES:
-        frame().to_csv(cell / name, index=False)
-    (cell / "result.json").write_text("{}")
-    (tmp_path / "cells/summary.csv").write_text("x\n1\n")  # not a cell CSV: left as it is
-    assert main(["compress", str(tmp_path / "cells")]) == 0
-    assert "3 CSV files compressed" in capsys.readouterr().out
-    assert sorted(p.name for p in cell.iterdir()) == ["eval.csv.gz", "progress.csv.gz", "result.json", "train_episodes.csv.gz"]
-    assert (tmp_path / "cells/summary.csv").is_file()
-    with pytest.raises(SystemExit):
-        main(["compress", str(tmp_path / "missing")])
-    assert "is not a folder" in capsys.readouterr().err
-
-
-def test_the_snapshot_script_stores_compressed_csvs(tmp_path):
+def test_the_snapshot_stores_a_finished_cells_csvs_compressed_and_no_training_model(tmp_path):
     results, dest = tmp_path / "runs", tmp_path / "snapshot"
     cell = results / "train/HopperLongLeg-v4/grpcpo/seed0"
     cell.mkdir(parents=True)
@@ -88,14 +69,27 @@ def test_the_snapshot_script_stores_compressed_csvs(tmp_path):
         frame().to_csv(cell / name, index=False)
     (cell / "result.json").write_text("{}")
     (cell / "model.zip").write_bytes(b"not copied")
-    env = {**os.environ, "PATH": os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])}
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
+    unfinished = results / "train/HopperLongLeg-v4/grpcpo/seed1"  # no result.json yet: a worker still runs it
+    unfinished.mkdir()
+    frame().to_csv(unfinished / EVAL_FILE, index=False)
+    (tmp_path / "summary.csv").write_text("x\n1\n")
     for _ in range(2):  # a second snapshot over the first gives the same files
-        subprocess.run(["bash", str(REPO / "benchmarks/snapshot_cells.sh"), str(results), str(dest)], env=env, check=True)
+        written = snapshot_cells(results, dest)
+    assert written[0] == dest / "manifest.json" and written[-1] == dest / "train/HopperLongLeg-v4/grpcpo/seed0/result.json"
     copied = dest / "train/HopperLongLeg-v4/grpcpo/seed0"
-    assert sorted(p.name for p in copied.iterdir()) == ["eval.csv.gz", "progress.csv.gz", "result.json", "train_episodes.csv.gz"]
+    assert sorted(p.name for p in copied.iterdir()) == [
+        "eval.csv.gz",
+        "progress.csv.gz",
+        "result.json",
+        "train_episodes.csv.gz",
+    ]
     for name in CELL_CSV_FILES:
         assert (copied / f"{name}.gz").read_bytes() == gzip_bytes((cell / name).read_bytes())
+    assert not (dest / "train/HopperLongLeg-v4/grpcpo/seed1").exists()
+    with pytest.raises(ValueError, match="another folder"):
+        snapshot_cells(results, results)
+    with pytest.raises(ValueError, match="nothing to snapshot"):
+        snapshot_cells(tmp_path / "empty", dest)
 
 
 def test_the_report_of_a_compressed_snapshot_is_that_of_the_plain_one(tmp_path):

@@ -629,3 +629,52 @@ def test_adopt_starts_a_folder_of_this_version_from_another_folders_sources(resu
     assert "already holds a run" in capsys.readouterr().err
     assert run_cli("adopt", "--from", str(tmp_path / "nothing"), "--results-dir", str(tmp_path / "other")) == 2
     assert "no source cells" in capsys.readouterr().err
+
+
+def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_from_them(results, tmp_path, capsys):
+    """``sb3-grcpo study NAME --part snapshot`` on a tiny results folder: every finished cell's result.json and
+    compressed CSV files, the source's policy without its optimizer state and its statistics, no training model, no
+    unfinished cell; then the study's report and its constraint activity from the snapshot; a second snapshot writes
+    the same bytes."""
+    import io
+    import shutil
+    import zipfile
+
+    import torch
+
+    from sb3_grcpo.experiments.files import CELL_CSV_FILES, gzip_bytes
+    from sb3_grcpo.experiments.studies import snapshot_cells
+    from sb3_grcpo.sources import OPTIMIZER_ENTRY
+
+    shared, _, _ = results
+    root, out = tmp_path / "runs", tmp_path / "out"
+    shutil.copytree(shared, root, ignore=shutil.ignore_patterns(LOCK_FILE, "report"))
+    unfinished = root / "train" / ENV / "ppo" / "seed7"  # a cell a worker still runs: no result.json yet
+    unfinished.mkdir(parents=True)
+    (unfinished / "eval.csv").write_text("timesteps\n500\n")
+    argv = ["study", "robustness_cross_fit", "--part", "snapshot", "--results-dir", str(root), "--out", str(out)]
+    assert run_cli(*argv) == 0
+    assert "[robustness_cross_fit] snapshot:" in capsys.readouterr().out
+    cells = out / "cells"
+    assert (cells / "manifest.json").read_bytes() == (root / "manifest.json").read_bytes()
+    finished = sorted(p.parent.relative_to(root) for p in root.glob("*/*/*/seed*/result.json"))
+    assert {p.parts[0] for p in finished} == {"source", "zero-shot", "train"}
+    assert sorted(p.parent.relative_to(cells) for p in cells.glob("*/*/*/seed*/result.json")) == finished
+    for cell in finished:
+        assert (cells / cell / "result.json").read_bytes() == (root / cell / "result.json").read_bytes()
+        for name in CELL_CSV_FILES:
+            if (root / cell / name).is_file():
+                assert (cells / cell / f"{name}.gz").read_bytes() == gzip_bytes((root / cell / name).read_bytes())
+        assert not list((cells / cell).glob("*.csv"))
+        if cell.parts[0] != "source":
+            assert not (cells / cell / "model.zip").exists() and not (cells / cell / "vecnormalize.pkl").exists()
+    source = Path("source/HopperTilt-v4/ppo/seed0")
+    assert (cells / source / "vecnormalize.pkl").read_bytes() == (root / source / "vecnormalize.pkl").read_bytes()
+    with zipfile.ZipFile(cells / source / "model.zip") as archive:
+        state = torch.load(io.BytesIO(archive.read(OPTIMIZER_ENTRY)), weights_only=True)
+    assert state["state"] == {} and state["param_groups"]
+    assert not (cells / "train" / ENV / "ppo" / "seed7").exists()
+    assert (out / "report" / "report.md").is_file() and (out / "activity" / "summary.md").is_file()
+    before = {p: p.read_bytes() for p in cells.rglob("*") if p.is_file()}
+    snapshot_cells(root, cells)
+    assert {p: p.read_bytes() for p in cells.rglob("*") if p.is_file()} == before

@@ -11,9 +11,12 @@ Subcommands::
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
     sb3-grcpo adopt      # start a results folder from another's sources (and zero-shot cells), not retrained
+    sb3-grcpo study NAME # a study of benchmarks/results end to end: its stages, snapshot and reports (--list)
     sb3-grcpo export-source  # write a source that ships with the package as a zip of your own (sb3_grcpo.sources)
 
-The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`). Every
+The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`); ``sb3-grcpo
+study NAME`` runs a whole study of the results pages, whose stages are such commands
+(:mod:`sb3_grcpo.experiments.studies`). Every
 stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
 workers on one study in ``--storage`` (default: a JournalFileStorage file in the results folder; an
 RDB URL lets workers on other machines join). Finished cells are kept on disk and skipped.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -41,9 +45,10 @@ from sb3_grcpo.experiments.config import (
     parse_overrides,
 )
 from sb3_grcpo.experiments.grid import run_grid, storage_spec
-from sb3_grcpo.experiments.manifest import adopt_cells, check_manifest
+from sb3_grcpo.experiments.manifest import MANIFEST_FILE, adopt_cells, check_manifest, read_manifest
 from sb3_grcpo.experiments.models import check_cell_budget
 from sb3_grcpo.experiments.run import quiet_warnings, run_cell
+from sb3_grcpo.experiments.studies import PARTS, STUDY_PLANS, StudyPlan, snapshot_cells, snapshot_of, study_plan
 
 #: The pipeline's defaults: measured to finish in about 15 min on 2 busy cores (see the README).
 PIPELINE_SOURCE_BUDGET = 150_000
@@ -187,6 +192,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("env_id", choices=sources.available(), help="the env the source was trained on")
     p.add_argument("-o", "--out", required=True, help="the zip to write, e.g. ppo_hopper.zip")
+
+    p = sub.add_parser(
+        "study",
+        help="run a study of benchmarks/results end to end: its stages, its snapshot and its reports",
+        description="Run a study of benchmarks/results (sb3_grcpo.experiments.studies) from the repository's root: its "
+        "stages in its results folder (resumable: finished cells are skipped), then the snapshot of the finished cells "
+        "in its output folder, then its reports from the snapshot alone. --part snapshot starts at the snapshot, "
+        "--part report writes only the reports (from the committed snapshot).",
+    )
+    p.add_argument("name", nargs="?", default=None, help="the study (sb3-grcpo study --list names them)")
+    p.add_argument("--list", action="store_true", help="list the studies and exit (also without a name)")
+    p.add_argument("--part", choices=PARTS, default="all", help="all (default), snapshot (then the reports) or report")
+    p.add_argument("--workers", type=int, default=1, help="local Optuna worker processes per stage; default 1")
+    p.add_argument(
+        "--seeds", nargs="+", type=int, default=None, help="the seeds of every training stage; default: each stage's own"
+    )
+    p.add_argument("--results-dir", default=None, help="the results folder; default the study's (runs/NAME)")
+    p.add_argument("--out", default=None, help="the output folder of the snapshot and the reports; default the study's")
+    p.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage of the stages: an RDB URL, or a journal file path (default <results-dir>/optuna.journal)",
+    )
+    p.add_argument("--dry-run", action="store_true", help="print the commands the study runs, run none")
 
     p = sub.add_parser("pipeline", help="source -> zero-shot -> compare -> report at a small budget")
     _common(
@@ -363,6 +392,112 @@ def cmd_pipeline(args: argparse.Namespace) -> Path:
     return cmd_report(args)  # ends with the comparison's summary and where the full table is
 
 
+def list_studies() -> str:
+    """The studies of :data:`~sb3_grcpo.experiments.studies.STUDY_PLANS`, three lines each: the name; the snapshot
+    folder (the output folder for a study of other studies' snapshots) with the package version that made the
+    committed snapshot, where the checkout has it; what the study measures."""
+    lines = []
+    for plan in STUDY_PLANS.values():
+        manifest = read_manifest(plan.snapshot_dir()) if plan.stages else None
+        made = f" [committed cells: sb3-grcpo {manifest.get('version')}]" if manifest else ""
+        where = plan.snapshot_dir() if plan.stages else Path(plan.output)
+        lines.append(f"{plan.name}\n    {where}{made}\n    {plan.description}")
+    return "\n".join(lines)
+
+
+def _study_steps(plan: StudyPlan, args: argparse.Namespace) -> list[tuple[str, list[str]]]:
+    """The steps of ``sb3-grcpo study`` for ``plan`` and ``args.part``, in order, each as (kind, arguments): "adopt"
+    and "stage" and "report" (a runner command's arguments), "snapshot" ([results folder, snapshot folder]), or an
+    extra report's kind ([its index in :attr:`~sb3_grcpo.experiments.studies.StudyPlan.extras`, where it goes]). The
+    snapshots and reports are named by absolute paths (a report that reads several snapshots writes their paths into
+    its text)."""
+    out = Path(args.out if args.out is not None else plan.output).resolve()
+    results = Path(args.results_dir or plan.results_dir)
+    steps: list[tuple[str, list[str]]] = []
+    if plan.stages and args.part == "all":
+        if plan.sources_from is not None and read_manifest(results) is None:
+            steps.append(
+                ("adopt", ["adopt", "--from", str(snapshot_of(plan, plan.sources_from)), "--results-dir", str(results)])
+            )
+        protocol = plan.protocol(results, args.workers, args.storage)
+        steps += [("stage", [*stage.argv(args.seeds), *protocol]) for stage in plan.stages]
+    if plan.stages and args.part in ("all", "snapshot"):
+        steps.append(("snapshot", [str(results), str(plan.snapshot_dir(out))]))
+    for report in plan.reports:
+        roots = [str(snapshot_of(plan, study, out).resolve()) for study in report.snapshots]
+        argv = ["report", "--results-dir", roots[0], *(a for root in roots[1:] for a in ("--add-results-dir", root))]
+        steps.append(("report", [*argv, "--out", str(out / report.out)]))
+    steps += [(extra.kind, [str(index), str(out / extra.out)]) for index, extra in enumerate(plan.extras)]
+    return steps
+
+
+def _snapshots_exist(plan: StudyPlan, folders: list[Path]) -> None:
+    """:raises FileNotFoundError: naming the snapshots of ``folders`` that are not there, and how to make them"""
+    missing = [str(folder) for folder in folders if not folder.is_dir()]
+    if missing:
+        raise FileNotFoundError(
+            f"[{plan.name}] no snapshot at {', '.join(missing)}: run `sb3-grcpo study {plan.name} --part snapshot` "
+            "(or the study that makes it) from the repository's root, or pass --out."
+        )
+
+
+def _write_extra(plan: StudyPlan, index: int, out: Path, args: argparse.Namespace) -> None:
+    """Write ``plan.extras[index]`` to ``out`` from its snapshots."""
+    extra = plan.extras[index]
+    labelled = [(s.label, snapshot_of(plan, s.study, args.out).resolve(), s.arms) for s in extra.snapshots]
+    _snapshots_exist(plan, [folder for _, folder, _ in labelled])
+    if extra.kind == "activity":
+        from sb3_grcpo.experiments.report.activity import write_activity
+
+        summary = write_activity([(label, folder) for label, folder, _ in labelled], out)
+        written = str(out / "summary.md") if not summary.empty else "nothing (no constrained cell with a progress.csv)"
+    else:
+        from sb3_grcpo.experiments.report.enforcement import write_enforcement_tally
+
+        write_enforcement_tally([(label, folder, list(arms) or None) for label, folder, arms in labelled], out)
+        written = str(out)
+    print(f"[{plan.name}] {extra.kind}: {written}", flush=True)
+
+
+def cmd_study_plan(args: argparse.Namespace) -> StudyPlan | None:
+    """``sb3-grcpo study NAME``: the steps of :func:`_study_steps`, each as its own command does it (``adopt``, the
+    stage commands, :func:`~sb3_grcpo.experiments.studies.snapshot_cells`, ``report``, the extra reports), or printed
+    with ``--dry-run``; ``--list`` (or no name) lists the studies.
+
+    :return: the study, None for the list
+    """
+    if args.list or args.name is None:
+        print(list_studies(), flush=True)
+        return None
+    plan = study_plan(args.name)
+    if not plan.stages and (args.seeds is not None or args.results_dir is not None):
+        raise ValueError(
+            f"Study {plan.name!r} runs no stages (it reads other studies' snapshots): --seeds and --results-dir do not apply."
+        )
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}.")
+    for kind, argv in _study_steps(plan, args):
+        if args.dry_run:
+            text = {"snapshot": f"snapshot {argv[0]} -> {argv[1]}"}.get(kind, f"{kind} -> {argv[-1]}")
+            print(shlex.join(["sb3-grcpo", *argv]) if kind in ("adopt", "stage", "report") else text, flush=True)
+        elif kind == "snapshot":
+            results, dest = Path(argv[0]), Path(argv[1])
+            if not (results / MANIFEST_FILE).is_file():
+                raise FileNotFoundError(
+                    f"[{plan.name}] no results folder {results} (no {MANIFEST_FILE}) to snapshot: run `sb3-grcpo study "
+                    f"{plan.name}` first, or pass --results-dir."
+                )
+            print(f"[{plan.name}] snapshot: {len(snapshot_cells(results, dest))} files in {dest}", flush=True)
+        elif kind in ("adopt", "stage", "report"):
+            if kind == "report":
+                _snapshots_exist(plan, [Path(argv[i + 1]) for i, a in enumerate(argv) if a.endswith("results-dir")])
+            command = build_parser().parse_args(argv)
+            COMMANDS[command.command](command)
+        else:
+            _write_extra(plan, int(argv[0]), Path(argv[1]), args)
+    return plan
+
+
 COMMANDS = {
     "source": cmd_source,
     "zero-shot": cmd_zero_shot,
@@ -371,6 +506,7 @@ COMMANDS = {
     "pipeline": cmd_pipeline,
     "adopt": cmd_adopt,
     "export-source": cmd_export_source,
+    "study": cmd_study_plan,
 }
 
 

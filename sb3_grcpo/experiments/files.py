@@ -1,14 +1,12 @@
 """The runner's file I/O in one place: atomic writes (a cell's files are never half-written), the one reader of a
 cell's CSV files (``eval.csv``, ``train_episodes.csv`` and SB3's ``progress.csv``, plain as a run writes them or
 gzip-compressed as a committed snapshot stores them) and the compression a snapshot applies
-(``python -m sb3_grcpo.experiments.files compress FOLDER``)."""
+(:func:`copy_compressed`, which :func:`sb3_grcpo.experiments.studies.snapshot_cells` uses)."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import sys
 import zlib
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,14 @@ def write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (never a half-written file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
     os.replace(tmp, path)
 
 
@@ -101,43 +107,20 @@ def gzip_bytes(data: bytes) -> bytes:
     return packer.compress(data) + packer.flush()
 
 
-def compress_cell_csvs(root: str | Path) -> list[Path]:
-    """Compress every cell CSV file under ``root`` in place (:data:`CELL_CSV_FILES`: ``eval.csv`` becomes
-    ``eval.csv.gz``, :func:`gzip_bytes`), as a committed snapshot stores them; each is written through a temporary
-    file and a rename, then the plain file is removed.
+def copy_compressed(folder: str | Path, name: str, dest: str | Path) -> Path | None:
+    """Copy a cell's CSV file into ``dest`` gzip-compressed, as a committed snapshot stores it: ``folder/name`` (a
+    run's plain file) as ``dest/name.gz`` (:func:`gzip_bytes`), or ``folder/name.gz`` as it is; written through a
+    temporary file and a rename.
 
-    :param root: a snapshot folder
-    :return: the compressed files, sorted
+    :param folder: the cell folder
+    :param name: the plain file's name, e.g. :data:`EVAL_FILE`
+    :param dest: the snapshot's cell folder (created)
+    :return: the written file, or None when ``folder`` holds neither form
     """
-    written = []
-    for plain in sorted(p for name in CELL_CSV_FILES for p in Path(root).rglob(name) if p.is_file()):
-        target = plain.with_name(f"{plain.name}{COMPRESSED_SUFFIX}")
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(gzip_bytes(plain.read_bytes()))
-        os.replace(tmp, target)
-        plain.unlink()
-        written.append(target)
-    return sorted(written)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m sb3_grcpo.experiments.files compress FOLDER...``: :func:`compress_cell_csvs` of each folder (the
-    snapshot scripts' last step).
-
-    :param argv: the arguments (default: the command line's)
-    :return: the exit status
-    """
-    parser = argparse.ArgumentParser(prog="python -m sb3_grcpo.experiments.files", description=main.__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    compress = sub.add_parser("compress", help="gzip every cell CSV file under each folder in place")
-    compress.add_argument("folders", nargs="+", type=Path, metavar="FOLDER")
-    args = parser.parse_args(argv)
-    for folder in args.folders:
-        if not folder.is_dir():
-            parser.error(f"{folder} is not a folder: pass a snapshot's folder (e.g. benchmarks/results/.../cells).")
-        print(f"{folder}: {len(compress_cell_csvs(folder))} CSV files compressed", flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    source = cell_csv(folder, name)
+    if source is None:
+        return None
+    data = source.read_bytes()
+    target = Path(dest) / f"{name}{COMPRESSED_SUFFIX}"
+    write_bytes_atomic(target, data if source.name.endswith(COMPRESSED_SUFFIX) else gzip_bytes(data))
+    return target

@@ -1,5 +1,6 @@
 """How often a PCPO or GRPCPO run's constraint was violated and how often its update was projected, from the
-SB3 logger's ``progress.csv`` of the run (a training cell keeps it; the committed snapshots do not).
+SB3 logger's ``progress.csv`` of the run (a training cell keeps it, and so does a study's snapshot,
+:func:`~sb3_grcpo.experiments.studies.snapshot_cells`; the evaluation's committed snapshots do not).
 
 Each update writes one row with ``train/b`` (the linearised constraint's offset: the measured cost minus its
 limit, or GRPCPO's risk percentile minus delta_t, so ``b > 0`` is a violated constraint), ``train/projection_active``
@@ -10,12 +11,13 @@ the step). Evaluation rows of the same file carry none of them and are skipped.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from sb3_grcpo.experiments.files import read_progress
+from sb3_grcpo.experiments.files import read_progress, write_atomic, write_csv
 from sb3_grcpo.experiments.report.tables import load_results
 
 #: The algorithms whose runs log a constraint.
@@ -100,6 +102,57 @@ def results_activity(results: list[dict[str, Any]]) -> pd.DataFrame:
         activity = constraint_activity(progress)
         rows.append({"env": result["env"], "method": result["method"], "seed": result["seed"], **activity})
     return pd.DataFrame(rows)
+
+
+#: The columns of :func:`activity_summary`: each a mean over the seeds.
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "violated_share",
+    "projected_share",
+    "violated_unprojected",
+    "rejected_share",
+    "b_last_quarter",
+    "risk_percentile_last_quarter",
+    "risk_threshold_last",
+)
+
+
+def activity_summary(cells: pd.DataFrame) -> pd.DataFrame:
+    """Means over the seeds of :data:`SUMMARY_COLUMNS` per results folder, env and method, with the number of seeds
+    and the mean number of updates.
+
+    :param cells: rows of :func:`activity_table` with a ``results`` column (the folder's label)
+    """
+    columns = [c for c in SUMMARY_COLUMNS if c in cells]
+    grouped = cells.groupby(["results", "env", "method"], sort=True)
+    summary = grouped[columns].mean()
+    summary.insert(0, "seeds", grouped.size())
+    summary.insert(1, "updates", grouped["updates"].mean())
+    return summary.reset_index()
+
+
+def write_activity(folders: Sequence[tuple[str, Path]], out: Path) -> pd.DataFrame:
+    """The constraint's activity of every finished PCPO or GRPCPO training cell of several results folders (or
+    snapshots): ``cells.csv`` (one row per cell, :func:`activity_table` with the folder's label in ``results``) and
+    ``summary.csv`` / ``summary.md`` (:func:`activity_summary`) in ``out``.
+
+    :param folders: (label, folder) pairs, in the order of the rows
+    :param out: the folder to write (created)
+    :return: the summary; empty, and nothing written, when no folder holds such a cell with a ``progress.csv``
+    """
+    tables = []
+    for label, folder in folders:
+        table = activity_table(folder)
+        if not table.empty:
+            table.insert(0, "results", label)
+            tables.append(table)
+    if not tables:
+        return pd.DataFrame()
+    cells = pd.concat(tables, ignore_index=True)
+    summary = activity_summary(cells)
+    write_csv(out / "cells.csv", cells)
+    write_csv(out / "summary.csv", summary)
+    write_atomic(out / "summary.md", summary.to_markdown(index=False, floatfmt=".3f") + "\n")
+    return summary
 
 
 #: A violated update left unprojected more often than this share of the violated ones: the test let them through.
