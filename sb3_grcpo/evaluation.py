@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import os
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -47,9 +47,12 @@ __all__ = [
     "CostEvalCallback",
     "EvaluationRun",
     "EvaluationVecEnv",
+    "SideBySideStep",
     "evaluate_with_cost",
     "make_eval_env",
     "run_evaluation",
+    "side_by_side_env",
+    "side_by_side_steps",
     "summarize_episodes",
 ]
 
@@ -251,7 +254,7 @@ def run_evaluation(
     :return: the episodes and their statistics
     """
     vec_normalize = unwrap_vec_wrapper(env, VecNormalize)
-    side_by_side = _side_by_side_env(env)
+    side_by_side = side_by_side_env(env)
     recorder = _CostRecorder(env, required=require_cost)
     was_training = vec_normalize.training if vec_normalize is not None else None
     try:
@@ -276,10 +279,13 @@ def run_evaluation(
     return EvaluationRun(recorder.episodes, recorder.summary(), recorder.successes)
 
 
-def _side_by_side_env(env: VecEnv) -> EvaluationVecEnv | None:
+def side_by_side_env(env: VecEnv) -> EvaluationVecEnv | None:
     """The :class:`EvaluationVecEnv` under ``env`` when its only VecEnvWrapper is (at most) one VecNormalize, whose
-    observation statistics the side-by-side loop applies itself; else None (another wrapper, e.g. a frame stack,
-    needs the VecEnv's own stepping). SB3's ``unwrap_vec_wrapper`` looks at the wrappers only, not at the base."""
+    observation statistics :func:`side_by_side_steps` applies itself; else None (another wrapper, e.g. a frame stack,
+    needs the VecEnv's own stepping). SB3's ``unwrap_vec_wrapper`` looks at the wrappers only, not at the base.
+
+    :param env: a VecEnv
+    """
     n_normalizers = 0
     while isinstance(env, VecEnvWrapper):
         if not isinstance(env, VecNormalize):
@@ -289,16 +295,57 @@ def _side_by_side_env(env: VecEnv) -> EvaluationVecEnv | None:
     return env if isinstance(env, EvaluationVecEnv) and n_normalizers <= 1 else None
 
 
-def _run_side_by_side(
+class SideBySideStep(NamedTuple):
+    """
+    One sub-env's step in :func:`side_by_side_steps`.
+
+    :param env_index: the sub-env that took it
+    :param episode: its episode's index, in the order the episodes started
+    :param batch: the index of the batched policy call that chose its action (the vectorised step)
+    :param observation: the observation the action was chosen for, as the policy saw it (normalised where there is
+        a VecNormalize)
+    :param reward: the env's (raw) reward
+    :param terminated: gymnasium's ``terminated``
+    :param truncated: gymnasium's ``truncated``
+    :param info: the step's info
+    :param next_observation: the env's (raw) observation after the step; at the episode's end, its last one
+    """
+
+    env_index: int
+    episode: int
+    batch: int
+    observation: np.ndarray
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any]
+    next_observation: np.ndarray
+
+
+def side_by_side_steps(
     predict: Callable[[np.ndarray, bool], np.ndarray],
     venv: EvaluationVecEnv,
     vec_normalize: VecNormalize | None,
     n_episodes: int,
     deterministic: bool,
-    recorder: _CostRecorder,
-) -> None:
-    """:func:`run_evaluation` on an :class:`EvaluationVecEnv`, with the model's batch predictor
-    (:func:`~sb3_grcpo.common.policies.batch_predictor`); leaves the episodes in ``recorder``, in order."""
+) -> Iterator[SideBySideStep]:
+    """
+    Run ``n_episodes`` episodes on the sub-envs of ``venv`` side by side and yield every step: each sub-env takes
+    the next episode when it is free, from the initial state a single env seeded with ``venv``'s seed would draw for
+    that episode (:meth:`EvaluationVecEnv.draw_episode_starts`), and one batched ``predict`` per step chooses the
+    actions of all running sub-envs. The episodes are the first ``n_episodes`` to start, each run to its end, and no
+    step is spent on another; so a short episode is not favoured over a long one. The sub-envs are stepped directly
+    (gymnasium's API, no auto-reset); observations go through ``vec_normalize``'s statistics, which do not move.
+
+    :param predict: batched actions, ``(observations, deterministic) -> actions``
+        (:func:`~sb3_grcpo.common.policies.batch_predictor`)
+    :param venv: the sub-envs (Box observations)
+    :param vec_normalize: the VecNormalize whose statistics normalise the observations, or None
+    :param n_episodes: how many episodes
+    :param deterministic: deterministic actions
+    :return: the steps, in the order they are taken; the sub-env is reset for its next episode after the step that
+        ends one is yielded
+    """
     starts = venv.draw_episode_starts(n_episodes)
     envs = venv.envs
     observations = np.zeros((len(envs), *venv.observation_space.shape), dtype=venv.observation_space.dtype)
@@ -314,21 +361,43 @@ def _run_side_by_side(
 
     for index in range(min(len(envs), n_episodes)):
         start(index)
-    finished: dict[int, CostEpisode] = {}
+    batch_index = 0
     while running:
         active = sorted(running)
         batch = observations[active]
         if vec_normalize is not None:
             batch = vec_normalize.normalize_obs(batch)
         actions = predict(batch, deterministic)
-        for index, action in zip(active, actions, strict=True):
+        for row, (index, action) in enumerate(zip(active, actions, strict=True)):
             observation, reward, terminated, truncated, info = envs[index].step(action)
             observations[index] = observation
-            episode = recorder.record(index, info, float(reward), terminated or truncated, monitored=True)
-            if episode is not None:
-                finished[running.pop(index)] = episode
+            yield SideBySideStep(
+                index, running[index], batch_index, batch[row], float(reward), bool(terminated), bool(truncated), info,
+                observation,
+            )  # fmt: skip
+            if terminated or truncated:
+                del running[index]
                 if next_episode < n_episodes:
                     start(index)
+        batch_index += 1
+
+
+def _run_side_by_side(
+    predict: Callable[[np.ndarray, bool], np.ndarray],
+    venv: EvaluationVecEnv,
+    vec_normalize: VecNormalize | None,
+    n_episodes: int,
+    deterministic: bool,
+    recorder: _CostRecorder,
+) -> None:
+    """:func:`run_evaluation` on an :class:`EvaluationVecEnv`, with the model's batch predictor
+    (:func:`~sb3_grcpo.common.policies.batch_predictor`); leaves the episodes in ``recorder``, in order."""
+    finished: dict[int, CostEpisode] = {}
+    for step in side_by_side_steps(predict, venv, vec_normalize, n_episodes, deterministic):
+        done = step.terminated or step.truncated
+        episode = recorder.record(step.env_index, step.info, step.reward, done, monitored=True)
+        if episode is not None:
+            finished[step.episode] = episode
     recorder.episodes = [finished[k] for k in range(n_episodes)]
 
 

@@ -221,7 +221,9 @@ def run_walk_stop(n_envs=1, seed=0):
 
 @pytest.mark.parametrize("measure", ["episode", "rate"])
 def test_episode_measure_learns_to_end_episodes_and_the_rate_measure_does_not(measure):
-    """Known answer: stopping lowers the episode cost but not the cost rate (RunWalkStopEnv's docstring)."""
+    """Known answer: stopping lowers the episode cost but not the cost rate (RunWalkStopEnv's docstring). The limit
+    is held as it is (no confidence margin): a margin would lower the rate the policy aims at below walking's 0.2,
+    where only stopping's zero-cost steps reach it."""
     horizon = RunWalkStopEnv().horizon
     th.manual_seed(0)
     model = PCPO(
@@ -229,6 +231,7 @@ def test_episode_measure_learns_to_end_episodes_and_the_rate_measure_does_not(me
         run_walk_stop(seed=0),
         cost_limit=0.25 * horizon,  # the same budget: 5 per episode, or 0.25 per step over the 20-step horizon
         cost_measure=measure,
+        cost_confidence_sigmas=0.0,
         n_steps=400,
         learning_rate=3e-3,
         policy_kwargs=dict(net_arch=[32, 32]),
@@ -316,6 +319,63 @@ def test_policy_gradients_are_the_surrogates_slopes_and_leave_the_policy_unchang
     assert cost.item() == pytest.approx(eps * float(th.dot(terms.a, v)), rel=0.05)
     quadratic = 0.5 * eps**2 * float(th.dot(v, terms.hvp(v) - model.cg_damping * v))
     assert kl.item() == pytest.approx(quadratic, rel=0.1)
+
+
+def test_the_corrections_direction_from_the_halves_is_the_whole_rollouts_solve_within_the_solvers_own_spread():
+    """The cross-fitted update's correction direction, the share-weighted mean of the halves' p_A and p_B, against a
+    conjugate-gradient solve of the whole rollout's a, on a PCPO model after 1,000 steps on the toy task ([64, 64]
+    actor, 4,354 parameters). The tolerance is the solver's own spread in float32: the largest move of the same
+    solve from other starts (it starts from 1e-4 * randn) or with its product computed on a rescaled vector (H(c v) /
+    c, the same in exact arithmetic), 5e-6 relative here; the mean lies 7e-6 from the solve, 1.5 spreads, within the
+    tolerance of 5 (0.7-1.6 spreads on six seeded models, 3.3 on one trained with a confidence margin). A right-hand
+    side off by 1e-3 of its length moves the solve 2e-2, 4,000 spreads, so the test would see a wrong direction.
+    Truncated at 3 iterations (1e-2 from converged) the mean is as far from the truncated solve as that solve is from
+    the converged one, and as accurate: both approximate one H^-1 a."""
+    from sb3_contrib.common.utils import conjugate_gradient_solver
+
+    from sb3_grcpo.common.projection import solve_fisher_system
+
+    model = PCPO(
+        "MlpPolicy", make_env(n_envs=2), cost_limit=COST_LIMIT, n_steps=100, batch_size=100, seed=0,
+        cost_confidence_sigmas=0.0, policy_kwargs=dict(net_arch=[64, 64]),
+    ).learn(1000)  # fmt: skip
+    _, callback = model._setup_learn(200, reset_num_timesteps=False)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+    terms = model.policy_gradients(next(model.rollout_buffer.get(batch_size=None)))
+    x = solve_fisher_system(terms.hvp, terms.g)
+
+    def norm(v):
+        return float(th.linalg.vector_norm(v))
+
+    def distance(u, v):
+        return norm(u - v) / norm(v)
+
+    def solve(rhs, start, max_iter=15, scale=1.0):
+        th.manual_seed(start)  # the solver's start
+        product = terms.hvp if scale == 1.0 else (lambda v, retain_graph=True: terms.hvp(scale * v) / scale)
+        return norm(rhs) * conjugate_gradient_solver(product, rhs / norm(rhs), max_iter=max_iter)
+
+    def halves_direction(max_iter):
+        model.cg_max_steps = max_iter
+        _, p = model.constraint_estimates(terms, x, terms.a, gradient_scale=1.0)
+        return p
+
+    whole = solve(terms.a, 0)
+    others = [solve(terms.a, start) for start in range(1, 9)] + [solve(terms.a, 0, scale=c) for c in (3.0, 1 / 3, 7.0)]
+    spread = max(distance(other, whole) for other in others)
+    direction = halves_direction(15)
+    assert 0.0 < spread < 1e-4
+    assert distance(direction, whole) <= 5.0 * spread
+    shift = th.randn(terms.a.shape, generator=th.Generator().manual_seed(0))
+    shifted = solve(terms.a + 1e-3 * norm(terms.a) * shift / norm(shift), 0)
+    assert distance(shifted, whole) > 100.0 * spread
+
+    converged = solve(terms.a, 0, max_iter=200)
+    truncated, direction = solve(terms.a, 0, max_iter=3), halves_direction(3)
+    truncation_error = distance(truncated, converged)
+    assert truncation_error > 100.0 * spread  # 3 iterations are far from converged
+    assert norm(direction - truncated) <= 1.5 * norm(truncated - converged)
+    assert distance(direction, converged) <= 1.5 * truncation_error
 
 
 def shared_noise_model(obs_dim: int, limit: float, **kwargs) -> PCPO:
@@ -465,3 +525,21 @@ def test_the_confidence_margin_lowers_where_the_cost_settles():
     assert costs[1.0] < costs[0.0] - 0.3
 
 
+
+
+def test_the_default_margin_is_one_standard_error_for_an_absolute_limit_cross_fitted_and_none_in_the_papers_form(
+    tmp_path,
+):
+    from sb3_grcpo import GRPCPO
+    from sb3_grcpo.pcpo.pcpo import default_confidence_sigmas
+
+    assert default_confidence_sigmas("cross_fit", absolute_limit=True) == 1.0
+    assert default_confidence_sigmas("in_sample", absolute_limit=True) == 0.0
+    assert default_confidence_sigmas("cross_fit", absolute_limit=False) == 0.0
+    assert PCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).cost_confidence_sigmas == 1.0
+    paper = PCPO("MlpPolicy", make_env(), seed=0, projection_estimate="in_sample", **TOY_KWARGS)
+    assert paper.cost_confidence_sigmas == 0.0
+    given = PCPO("MlpPolicy", make_env(), seed=0, cost_confidence_sigmas=2.0, **TOY_KWARGS)
+    given.save(tmp_path / "pcpo")
+    assert PCPO.load(tmp_path / "pcpo").cost_confidence_sigmas == 2.0
+    assert GRPCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).cost_confidence_sigmas == 0.0

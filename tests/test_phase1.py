@@ -1,13 +1,16 @@
 """Phase 1 (ReferenceCostCallback) on a toy env whose episode costs and lengths are known."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecFrameStack, VecNormalize
 
-from sb3_grcpo.envs.toy import ScheduledCostEnv
+from sb3_grcpo.envs.toy import FallOrRunEnv, ScheduledCostEnv
 from sb3_grcpo.grpcpo import phase1 as phase1_module
 from sb3_grcpo.grpcpo.phase1 import (
     Phase1Result,
@@ -16,6 +19,7 @@ from sb3_grcpo.grpcpo.phase1 import (
     ReferenceRollouts,
     collect_reference_episodes,
     frozen_vec_normalize,
+    reference_env_copy,
     run_reference_phase,
 )
 
@@ -330,3 +334,123 @@ def test_the_no_cost_limit_is_one_cost_unit_per_rollout_unless_phase_1_is_too_sh
     # Phase 1 shorter than a rollout: it cannot tell a rate below its Jeffreys bound from zero
     assert no_cost_limit(1000, "rate", 2048, 1, 100.0) == pytest.approx(jeffreys_no_event_bound(1000))
     assert no_cost_limit(1000, "episode", 2048, 1, 100.0) == pytest.approx(100 * jeffreys_no_event_bound(1000))
+
+
+# ---------------------------------------------------------------- side by side on a copy of the target env
+#: FallOrRunEnv under an id, so gym.make can make it again (a copy of the target env needs a spec)
+FALL_OR_RUN = "Phase1TestFallOrRun-v0"
+FALL, RUN, FALL_SHARE = 5, 60, 2 / 3
+if FALL_OR_RUN not in gym.registry:
+    gym.register(
+        FALL_OR_RUN, entry_point=FallOrRunEnv,
+        kwargs=dict(fall_share=FALL_SHARE, fall_length=FALL, fall_cost=2, run_length=RUN, run_cost=6),
+    )  # fmt: skip
+
+
+class _UnrecordedWrapper(gym.Wrapper):
+    """A wrapper that does not record its arguments: gym.make cannot apply it again."""
+
+
+def _fall_or_run(n_envs: int = 1, seed: int = 0, **kwargs) -> VecEnv:
+    return make_vec_env(FALL_OR_RUN, n_envs=n_envs, seed=seed, **kwargs)
+
+
+def _mean_and_error(values: np.ndarray) -> tuple[float, float]:
+    return float(np.mean(values)), float(np.std(values, ddof=1) / np.sqrt(len(values)))
+
+
+def test_side_by_side_reference_episodes_do_not_favour_short_ones():
+    """Known answer: two thirds of FallOrRunEnv's episodes fall after 5 steps, one third runs 60 (mean length 23.3).
+    The first 150 episodes to finish on 10 envs side by side would be nearly all falls (a fall ends 12 times as
+    fast); the first 150 to start, each run to its end, are the episodes of one env. The training env is not
+    stepped, and the callback says the episodes ran on a copy."""
+    env = _fall_or_run()
+    model = _ppo(env)
+    rollouts = collect_reference_episodes(model.policy, env, 150, side_by_side=10, seed=0)
+    assert rollouts.on_copy and rollouts.n_envs == 10 and rollouts.n_episodes == 150
+    assert set(rollouts.episode_lengths) == {FALL, RUN}
+    np.testing.assert_array_equal(rollouts.episode_costs, np.where(rollouts.episode_lengths == FALL, 2, 6))
+    expected = FALL_SHARE * FALL + (1 - FALL_SHARE) * RUN
+    error = (RUN - FALL) * np.sqrt(FALL_SHARE * (1 - FALL_SHARE) / 150)
+    assert abs(rollouts.episode_lengths.mean() - expected) <= 3 * error
+    assert env.envs[0].get_episode_lengths() == []  # the training env's Monitor saw no reference episode
+    for episode, part in enumerate(rollouts.episode_slices()):  # the per-step arrays, episode by episode
+        assert rollouts.costs[part].sum() == rollouts.episode_costs[episode]
+        assert rollouts.episode_starts[part.start] and not rollouts.episode_starts[part.start + 1 : part.stop].any()
+        np.testing.assert_allclose(rollouts.observations[part.start + 1 : part.stop, 0], np.arange(1, len(
+            rollouts.costs[part])) / rollouts.episode_lengths[episode], rtol=1e-6)  # fmt: skip
+        assert rollouts.terminal_observations[episode][0] == pytest.approx(1.0)
+    assert not rollouts.timeouts.any()
+    callback = ReferenceCostCallback(6, leg_scale=1.0, n_reference_envs=4)
+    _start_phase1(model, callback)
+    assert callback.result.rollouts.on_copy and callback.result.rollouts.n_envs == 4
+    assert model.logger.name_to_value["phase1/on_copy"] == 1.0 and model.logger.name_to_value["phase1/n_envs"] == 4
+
+
+def test_side_by_side_reference_statistics_agree_with_the_one_env_form():
+    """A seeded case on a MuJoCo body: 100 reference episodes of one PPO policy on HopperShortLeg-v4 with VecNormalize
+    statistics, side by side on a copy with 10 envs and one after another on the training env. Their mean episode
+    cost, length and cost rate agree within 3 standard errors of the difference (measured here: 0.1, 0.6 and 0.1)."""
+    import sb3_grcpo  # noqa: F401  (the ids)
+
+    env = VecNormalize(make_vec_env("HopperShortLeg-v4", n_envs=1, seed=0))
+    policy = PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=1, seed=0).learn(256).policy
+    statistics = env.obs_rms.mean.copy(), env.obs_rms.var.copy(), env.obs_rms.count
+    side_by_side = collect_reference_episodes(policy, env, 100, side_by_side=10, seed=0)
+    one_env = collect_reference_episodes(policy, env, 100)
+    assert side_by_side.on_copy and not one_env.on_copy and one_env.n_envs == 1
+    np.testing.assert_array_equal(env.obs_rms.mean, statistics[0])  # frozen
+    np.testing.assert_array_equal(env.obs_rms.var, statistics[1])
+    assert env.obs_rms.count == statistics[2]
+    for name in ("episode_costs", "episode_lengths", "episode_cost_rates"):
+        (mean, error), (mean_one, error_one) = (_mean_and_error(getattr(r, name)) for r in (side_by_side, one_env))
+        assert abs(mean - mean_one) <= 3.0 * np.hypot(error, error_one), name
+
+
+def test_the_copy_is_the_same_body_with_the_frozen_statistics():
+    wrapped = _fall_or_run(n_envs=2, wrapper_class=TimeLimit, wrapper_kwargs=dict(max_episode_steps=1000))
+    env = VecNormalize(wrapped, clip_obs=4.0, gamma=0.9)
+    env.reset()
+    for _ in range(30):  # statistics with some history
+        env.step(np.zeros((2, 1), dtype=np.float32))
+    copy = reference_env_copy(env, 3, seed=0)
+    assert isinstance(copy, VecNormalize) and copy.num_envs == 3 and not copy.training
+    assert copy.obs_rms is not env.obs_rms
+    np.testing.assert_array_equal(copy.obs_rms.mean, env.obs_rms.mean)
+    np.testing.assert_array_equal(copy.obs_rms.var, env.obs_rms.var)
+    assert (copy.clip_obs, copy.gamma, copy.epsilon, copy.norm_reward) == (4.0, 0.9, env.epsilon, env.norm_reward)
+    assert phase1_module._wrapper_chain(copy.venv.envs[0]) == phase1_module._wrapper_chain(env.venv.envs[0])
+    assert isinstance(copy.venv.envs[0], Monitor)
+    copy.close()
+    rollouts = collect_reference_episodes(_ppo(env).policy, env, 12, side_by_side=4, seed=0)
+    starts = rollouts.observations[rollouts.episode_starts]  # FallOrRunEnv starts at 0, as the policy saw it
+    np.testing.assert_allclose(starts, env.normalize_obs(np.zeros((12, 1), dtype=np.float32)), rtol=1e-6)
+    # reproducible: the same seed gives the same episodes
+    again = collect_reference_episodes(_ppo(env).policy, env, 12, side_by_side=4, seed=0, deterministic=True)
+    same = collect_reference_episodes(_ppo(env).policy, env, 12, side_by_side=2, seed=0, deterministic=True)
+    np.testing.assert_array_equal(again.episode_lengths, same.episode_lengths)  # whatever the envs
+    np.testing.assert_array_equal(again.costs, same.costs)
+    with pytest.raises(RuntimeError, match="max_steps"):
+        collect_reference_episodes(_ppo(env).policy, env, 12, side_by_side=4, seed=0, max_steps=3)
+
+
+def test_phase1_runs_on_the_env_itself_where_no_copy_can_be_made():
+    """The one-env form stays where the target env cannot be made again: an env built from a class or an instance,
+    a wrapper that does not record its arguments, a VecEnvWrapper other than VecNormalize; and with None."""
+    from sb3_grcpo.envs.toy import ConstrainedBanditEnv
+
+    assert reference_env_copy(make_vec_env(ConstrainedBanditEnv, n_envs=1), 4, seed=0) is None
+    assert reference_env_copy(_make_env(), 4, seed=0) is None
+    assert reference_env_copy(DummyVecEnv([lambda: _UnrecordedWrapper(gym.make(FALL_OR_RUN))]), 4, seed=0) is None
+    assert reference_env_copy(VecFrameStack(_fall_or_run(), 2), 4, seed=0) is None
+    assert reference_env_copy(VecNormalize(VecNormalize(_fall_or_run())), 4, seed=0) is None
+    made = reference_env_copy(DummyVecEnv([lambda: gym.make(FALL_OR_RUN)]), 4, seed=0)  # gym.make in a lambda
+    assert made is not None and made.num_envs == 4
+    env = _make_env()
+    rollouts = collect_reference_episodes(_ppo(env).policy, env, 5, side_by_side=10, seed=0)
+    assert not rollouts.on_copy and rollouts.n_envs == 1
+    np.testing.assert_array_equal(rollouts.episode_costs, [_expected(k)[0] for k in range(5)])
+    on_env = collect_reference_episodes(_ppo(_fall_or_run()).policy, _fall_or_run(), 3, side_by_side=None)
+    assert not on_env.on_copy
+    with pytest.raises(ValueError, match="n_reference_envs"):
+        ReferenceCostCallback(5, n_reference_envs=0)

@@ -7,6 +7,7 @@ from sb3_grcpo.common.projection import (
     constrained_step,
     cross_fitted_product,
     gradient_signal_and_noise,
+    halves_mean,
     pcpo_projection,
     predicted_violation,
     projection_is_active,
@@ -321,3 +322,16 @@ def test_a_correction_beyond_the_cap_becomes_a_recovery_step_of_the_caps_kl_when
     assert quadratic_kl(scaled.step, h @ scaled.step) == pytest.approx(max_kl)
     unscaled = pcpo_projection(x, p, g, a, b, TARGET_KL)
     assert th.allclose(scaled.step, unscaled * (max_kl / scaled.raw_kl) ** 0.5)
+
+
+def test_the_halves_mean_of_solves_is_the_solve_of_the_whole_batchs_gradient():
+    """H^-1 is linear: the share-weighted mean of the halves' solves is the solve of the halves' share-weighted mean
+    (the whole batch's gradient), to float64 rounding with dense solves."""
+    gen = th.Generator().manual_seed(4)
+    m = th.randn(9, 9, generator=gen, dtype=th.float64)
+    h = m @ m.T + 0.1 * th.eye(9, dtype=th.float64)
+    a_a, a_b = th.randn(9, generator=gen, dtype=th.float64), th.randn(9, generator=gen, dtype=th.float64)
+    for share in (0.5, 0.3):
+        whole = th.linalg.solve(h, halves_mean(a_a, a_b, share))
+        assert th.allclose(halves_mean(th.linalg.solve(h, a_a), th.linalg.solve(h, a_b), share), whole, rtol=1e-10)
+    assert th.equal(halves_mean(a_a, a_b, 0.5), (a_a + a_b) / 2)

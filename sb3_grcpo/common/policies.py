@@ -11,7 +11,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
-from stable_baselines3.common.torch_layers import FlattenExtractor, create_mlp
+from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
@@ -19,6 +19,77 @@ from torch.nn import functional as F
 from sb3_grcpo.common.fisher import gaussian_mlp_layers
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+#: Activations that act element by element (so one module applies to two stacked networks at once).
+ELEMENTWISE_ACTIVATIONS: tuple[type[nn.Module], ...] = (
+    nn.Tanh, nn.ReLU, nn.ReLU6, nn.LeakyReLU, nn.ELU, nn.SELU, nn.CELU, nn.GELU, nn.SiLU, nn.Mish, nn.Sigmoid,
+    nn.Softplus, nn.Softsign, nn.Hardtanh, nn.Tanhshrink, nn.Identity,
+)  # fmt: skip
+
+
+def paired_layers(first: list[nn.Module], second: list[nn.Module]) -> list[tuple[nn.Module, nn.Module]] | None:
+    """
+    Two chains of layers paired position by position, if they are networks of one shape: at each position either two
+    ``nn.Linear`` with biases and weights of one shape, or two of the same element-wise activation
+    (:data:`ELEMENTWISE_ACTIVATIONS`, with the same settings).
+
+    :param first: the first network's layers, in order
+    :param second: the second's
+    :return: the pairs, or None where the chains differ
+    """
+    if len(first) != len(second):
+        return None
+    for one, other in zip(first, second, strict=True):
+        if isinstance(one, nn.Linear):
+            if type(one) is not nn.Linear or type(other) is not nn.Linear or one.bias is None or other.bias is None:
+                return None
+            if one.weight.shape != other.weight.shape:
+                return None
+        elif type(one) not in ELEMENTWISE_ACTIVATIONS or type(one) is not type(other) or repr(one) != repr(other):
+            return None
+    return list(zip(first, second, strict=True))
+
+
+def stacked_mlp(features: th.Tensor, pairs: list[tuple[nn.Module, nn.Module]]) -> th.Tensor:
+    """
+    Two MLPs of one shape on the same input in one pass: at each linear layer the two weights and biases are stacked
+    and both outputs come from one batched matrix product (``torch.baddbmm``); an activation runs once on both. The
+    numbers are the two networks' own up to float32 rounding, and the gradients reach each network's parameters
+    through the stacking.
+
+    :param features: the input, ``(batch, in_features)``
+    :param pairs: the two networks' layers, paired (:func:`paired_layers`)
+    :return: both outputs, ``(2, batch, out_features)``: the first network's, then the second's
+    """
+    hidden = features
+    for one, other in pairs:
+        if isinstance(one, nn.Linear):
+            weight = th.stack((one.weight, other.weight)).transpose(1, 2)  # (2, in, out)
+            bias = th.stack((one.bias, other.bias)).unsqueeze(1)  # (2, 1, out)
+            inputs = hidden.expand(2, *hidden.shape) if hidden.dim() == 2 else hidden
+            hidden = th.baddbmm(bias, inputs, weight)
+        else:
+            hidden = one(hidden)
+    if hidden.dim() == 2:  # no linear layer at all
+        hidden = hidden.expand(2, *hidden.shape)
+    return hidden
+
+
+def critic_layer_pairs(policy: "CostActorCriticPolicy") -> list[tuple[nn.Module, nn.Module]] | None:
+    """
+    The reward critic (SB3's ``mlp_extractor.value_net`` then ``value_net``) and the cost critic
+    (``cost_value_net``) paired layer by layer (:func:`paired_layers`), where both are chains of one shape on the
+    critic's features: SB3's ``MlpExtractor`` with any ``net_arch``, which is how the policy builds them.
+
+    :param policy: the policy
+    :return: the pairs (reward critic first), or None (the critics are then evaluated one after the other)
+    """
+    extractor = policy.mlp_extractor
+    if type(extractor).forward_critic is not MlpExtractor.forward_critic:
+        return None
+    if not isinstance(extractor.value_net, nn.Sequential) or not isinstance(policy.cost_value_net, nn.Sequential):
+        return None
+    return paired_layers([*extractor.value_net, policy.value_net], list(policy.cost_value_net))
 
 
 class CostActorCriticPolicy(ActorCriticPolicy):
@@ -31,6 +102,12 @@ class CostActorCriticPolicy(ActorCriticPolicy):
     sb3-contrib's TRPO does) never treats the cost head as part of the actor. Both critics share the
     policy's optimizer (one parameter group each): PCPO passes it only the critics' losses, PPOLag its whole loss (as
     SB3's PPO does). Adam runs its fused kernel unless ``optimizer_kwargs`` choose otherwise.
+
+    Where both critics are evaluated together (:meth:`predict_values_and_cost_values`, :meth:`critic_values`) they
+    run in one pass: the two networks have one shape, so each layer's two weights are stacked on the fly and
+    multiplied in one batched product (:func:`stacked_mlp`). The parameters stay the two networks' own modules, so the
+    state dict (``mlp_extractor.value_net.*``, ``value_net.*``, ``cost_value_net.*``) and everything that loads into it
+    are unchanged.
 
     All constructor arguments are those of :class:`stable_baselines3.common.policies.ActorCriticPolicy`.
     """
@@ -59,6 +136,8 @@ class CostActorCriticPolicy(ActorCriticPolicy):
         )
         # the actor as a chain of layers where it is a diagonal-Gaussian MLP (the sampler's and Fisher's fast path)
         self._gaussian_mlp_layers = gaussian_mlp_layers(self)
+        # the two critics' layers paired where they are networks of one shape (both evaluated in one pass)
+        self._critic_layer_pairs = critic_layer_pairs(self)
 
     def sample_actions(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -117,14 +196,31 @@ class CostActorCriticPolicy(ActorCriticPolicy):
 
     def predict_values_and_cost_values(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """
-        Both critics in one pass over the critic's features.
+        Both critics on the critic's features, computed once: in one pass (:func:`stacked_mlp`) where the critics
+        have one shape, else one after the other.
 
         :param obs: Observations (a batch)
         :return: V(s) and V_C(s), each of shape (batch, 1)
         """
         features = self._critic_features(obs)
+        if self._critic_layer_pairs is not None:
+            both = stacked_mlp(features, self._critic_layer_pairs)
+            return both[0], both[1]
         values = self.value_net(self.mlp_extractor.forward_critic(features))
         return values, self.cost_value_net(features)
+
+    def critic_values(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        Both critics as the rows of one tensor (what a joint loss on both reads), as
+        :meth:`predict_values_and_cost_values` computes them.
+
+        :param obs: Observations (a batch)
+        :return: ``(2, batch)``: V(s), then V_C(s)
+        """
+        if self._critic_layer_pairs is not None:
+            return stacked_mlp(self._critic_features(obs), self._critic_layer_pairs).squeeze(-1)
+        values, cost_values = self.predict_values_and_cost_values(obs)
+        return th.stack((values.flatten(), cost_values.flatten()))
 
 
 MlpPolicy = CostActorCriticPolicy

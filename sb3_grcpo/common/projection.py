@@ -73,6 +73,24 @@ def cross_fitted_product(u_a: th.Tensor, u_b: th.Tensor, v_a: th.Tensor, v_b: th
     return 0.5 * (float(th.dot(u_a, v_b)) + float(th.dot(u_b, v_a)))
 
 
+def halves_mean(v_a: th.Tensor, v_b: th.Tensor, share_a: float) -> th.Tensor:
+    """
+    The whole batch's value of a quantity linear in its gradient, from its two halves: ``share_a * v_A +
+    (1 - share_a) * v_B``.
+
+    The whole batch's gradient is that mean of the halves' (each a per-sample mean; ``share_a`` is half A's share
+    of the samples), so for ``v = H^-1 w`` with one H for both halves it is the whole batch's ``H^-1 w``: e.g.
+    ``p = H^-1 a`` from ``p_A = H^-1 a_A`` and ``p_B = H^-1 a_B``, without a solve of its own. A conjugate gradient
+    truncated before it converges is not linear in its right-hand side; its answer is then as far from this mean
+    about as far from ``H^-1 w`` as the truncated solve of ``w`` itself.
+
+    :param v_a: v on half A
+    :param v_b: v on half B
+    :param share_a: half A's share of the samples, in (0, 1)
+    """
+    return share_a * v_a + (1.0 - share_a) * v_b
+
+
 def gradient_signal_and_noise(products: np.ndarray, min_gap: int = 2) -> tuple[float, float, float]:
     """
     How much of a gradient estimate is signal: ``a_bar' H^-1 a_bar`` beside the noise of one batch, from K batches'

@@ -125,6 +125,7 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                     "PCPO from scratch, rate measure, the limit held by the measured rate plus one standard error "
                     "(cost_confidence_sigmas=1: an upper confidence bound)"
                 ),
+                retired_in="0.2.0",
             ),
             Arm(
                 "pcpo_rate_every_violation",

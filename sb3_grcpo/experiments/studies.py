@@ -235,6 +235,7 @@ def _plans(*plans: StudyPlan) -> Mapping[str, StudyPlan]:
 _EVALUATION = "benchmarks/results/evaluation"
 _COST_MEASURE = "benchmarks/results/cost_measure"
 _ROBUSTNESS = "benchmarks/results/robustness"
+_UPDATE_DEFAULT = "benchmarks/results/update_default"
 #: The RL Zoo's Ant-v4 PPO entry (SB3's defaults: [64, 64] networks, GAE lambda 0.95), over ppo.yml.
 ANT_ZOO_OVERRIDES: tuple[str, ...] = (
     "ppo:gae_lambda=0.95",
@@ -424,6 +425,43 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         (Stage("robust", ("Hopper",), ("LongLeg",), (0, 1, 2, 3), 250_000),),
         eval_episodes=10,
         extras=(Extra("activity", "activity", (Snapshot("cross_fit"),)),),
+    ),
+    # The confidence margin (cost_confidence_sigmas=1) screened on the binding cells of the update with every violated
+    # update projected: its ten misses and five of its kept cells, each study's own protocol.
+    StudyPlan(
+        "margin_screen_from_scratch",
+        "PCPO rate from scratch with the limit held at the measured cost plus one standard error "
+        "(cost_confidence_sigmas=1), on 8 cells of pcpo_rate_option_every_violation (6 of its misses, 2 kept)",
+        f"{_UPDATE_DEFAULT}/from_scratch",
+        (
+            Stage("compare", ("HalfCheetah",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
+            Stage("compare", ("HalfCheetah",), ("ShortLeg",), (1,), 300_000, ("pcpo_rate",)),
+            Stage("compare", ("Walker2d",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
+            Stage("compare", ("Walker2d",), ("ShortLeg",), (0, 1, 2), 300_000, ("pcpo_rate",)),
+        ),
+        eval_freq=25_000,
+        overrides=("pcpo:cost_confidence_sigmas=1",),
+    ),
+    StudyPlan(
+        "margin_screen_cost_measure",
+        "PCPO rate from scratch with cost_confidence_sigmas=1 on 5 pcpo_rate cells of cost_measure_every_violation "
+        "(3 of its misses, 2 kept), 150k steps",
+        f"{_UPDATE_DEFAULT}/cost_measure",
+        (
+            Stage("measure", ("Hopper",), ("LongLeg",), (0, 1), 150_000, ("pcpo_rate",)),
+            Stage("measure", ("Hopper",), ("ShortLeg",), (0, 2), 150_000, ("pcpo_rate",)),
+            Stage("measure", ("Walker2d",), ("LongLeg",), (0,), 150_000, ("pcpo_rate",)),
+        ),
+        overrides=("pcpo:cost_confidence_sigmas=1",),
+    ),
+    StudyPlan(
+        "margin_screen_robustness",
+        "PCPO rate from scratch on HopperLongLeg with cost_confidence_sigmas=1, seeds 1 (a miss) and 2 (kept) of "
+        "robustness_cross_fit's pcpo_rate_every_violation, 250k steps",
+        f"{_UPDATE_DEFAULT}/robustness",
+        (Stage("robust", ("Hopper",), ("LongLeg",), (1, 2), 250_000, ("pcpo_rate",)),),
+        eval_episodes=10,
+        overrides=("pcpo:cost_confidence_sigmas=1",),
     ),
     StudyPlan(
         "enforcement_tally",

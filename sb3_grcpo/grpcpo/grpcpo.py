@@ -11,12 +11,14 @@ from sb3_grcpo.common.checks import check_switch
 from sb3_grcpo.common.constraints import CostConstraint
 from sb3_grcpo.common.policies import CostActorCriticPolicy, MlpPolicy
 from sb3_grcpo.grpcpo.phase1 import (
+    DEFAULT_N_REFERENCE_ENVS,
     DEFAULT_N_REFERENCE_EPISODES,
     REFERENCE_ESTIMATORS,
     Phase1Result,
     ReferenceCostCallback,
     ReferenceLearner,
     ReferenceRollouts,
+    check_n_reference_envs,
     check_n_reference_episodes,
     no_cost_limit,
     restart_rollouts,
@@ -75,6 +77,10 @@ class GRPCPO(PCPO, ReferenceLearner):
     :param delta_min: lower clip of delta_t
     :param delta_max: upper clip of delta_t
     :param n_reference_episodes: N, the number of Phase-1 episodes (>= 2)
+    :param n_reference_envs: the Phase-1 episodes run side by side on a copy of the target env with this many envs
+        (the same body made again, the same frozen VecNormalize statistics;
+        :func:`~sb3_grcpo.grpcpo.phase1.reference_env_copy`), or on the training env itself where no copy can be made
+        (an env built from a class or an instance) or with None
     :param risk_linearization: "quantile" (default) or "chain"
     :param use_risk_network: False: the "w/o generalized risk network" ablation
     :param adaptive_threshold: False: the "w/o adaptive threshold" ablation
@@ -113,6 +119,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         delta_min: float = DEFAULT_DELTAS["delta_min"],
         delta_max: float = DEFAULT_DELTAS["delta_max"],
         n_reference_episodes: int = DEFAULT_N_REFERENCE_EPISODES,
+        n_reference_envs: int | None = DEFAULT_N_REFERENCE_ENVS,
         risk_linearization: str = RISK_LINEARIZATIONS[0],
         use_risk_network: bool = True,
         adaptive_threshold: bool = True,
@@ -136,6 +143,7 @@ class GRPCPO(PCPO, ReferenceLearner):
         self.delta_min = delta_min
         self.delta_max = delta_max
         self.n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
+        self.n_reference_envs = check_n_reference_envs(n_reference_envs)
         self.risk_linearization = risk_linearization
         self.use_risk_network = use_risk_network
         self.adaptive_threshold = adaptive_threshold
@@ -318,6 +326,7 @@ class GRPCPO(PCPO, ReferenceLearner):
             cost_measure=self.cost_measure,
             reference_estimator=self.reference_estimator,
             seed=self.seed,
+            n_reference_envs=self.n_reference_envs,
             verbose=self.verbose,
         )
 

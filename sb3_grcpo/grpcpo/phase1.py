@@ -9,6 +9,8 @@ callback talks to the model it runs for through :class:`ReferenceLearner` alone 
 """
 
 import contextlib
+import copy
+import dataclasses
 import importlib.util
 import math
 import warnings
@@ -18,10 +20,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize, unwrap_vec_normalize
 
 from sb3_grcpo.common.costs import (
     DEFAULT_COST_MEASURE,
@@ -29,9 +35,11 @@ from sb3_grcpo.common.costs import (
     EpisodeCostTracker,
     check_cost_measure,
     episode_cost_rates,
+    read_cost,
     read_costs,
 )
 from sb3_grcpo.common.policies import batch_predictor
+from sb3_grcpo.evaluation import EvaluationVecEnv, side_by_side_env, side_by_side_steps
 from sb3_grcpo.grpcpo.risk_constraint import DEFAULT_DELTAS
 from sb3_grcpo.grpcpo.risk_network import GeneralizedRiskNetwork, RiskFitResult, fit_risk_network
 from sb3_grcpo.grpcpo.risk_plot import plot_risk_map
@@ -43,6 +51,7 @@ __all__ = [
     "ReferenceRollouts",
     "collect_reference_episodes",
     "frozen_vec_normalize",
+    "reference_env_copy",
     "restart_rollouts",
     "run_reference_phase",
 ]
@@ -52,6 +61,8 @@ Observation = np.ndarray | dict[str, np.ndarray]
 # The thresholds whose cost limits Phase 1 reports unless it is given others (GRPCPO passes its own).
 #: N, the Phase-1 episodes GRPCPO measures by default.
 DEFAULT_N_REFERENCE_EPISODES = 30
+#: The copies of the target env Phase 1 runs its reference episodes on side by side (:func:`reference_env_copy`).
+DEFAULT_N_REFERENCE_ENVS = 10
 #: How the reference distribution is built from the Phase-1 episodes:
 #: - "rollout" (default): each reference value is measured as Phase 2 measures one update's cost, from resampled
 #:   Phase-1 episodes (:func:`rollout_reference_values`), so the unchanged source scores the median percentile;
@@ -211,6 +222,15 @@ def check_n_reference_episodes(n_reference_episodes: int) -> int:
     return int(n_reference_episodes)
 
 
+def check_n_reference_envs(n_reference_envs: int | None) -> int | None:
+    """:return: the envs of Phase 1's copy as an int, or None. :raises ValueError: unless an integer >= 1 or None."""
+    if n_reference_envs is None:
+        return None
+    if int(n_reference_envs) != n_reference_envs or n_reference_envs < 1:
+        raise ValueError(f"n_reference_envs must be an integer >= 1 or None, got {n_reference_envs}.")
+    return int(n_reference_envs)
+
+
 @dataclass
 class ReferenceRollouts:
     """
@@ -229,6 +249,8 @@ class ReferenceRollouts:
     :param terminal_observations: each episode's last next-observation (as the policy would see it),
         the bootstrap point of a time-out
     :param deterministic: whether the actions were the policy's deterministic ones
+    :param n_envs: the envs the episodes ran on side by side (a copy of the target env's, or its own sub-envs)
+    :param on_copy: whether they ran on a copy of the target env (:func:`reference_env_copy`) rather than on it
     """
 
     episode_costs: np.ndarray
@@ -240,6 +262,8 @@ class ReferenceRollouts:
     timeouts: np.ndarray
     terminal_observations: list[Observation | None] = field(repr=False)
     deterministic: bool = False
+    n_envs: int = 1
+    on_copy: bool = False
 
     @property
     def episode_cost_rates(self) -> np.ndarray:
@@ -368,32 +392,91 @@ def _stack_observations(observations: list[Observation], space_example: Observat
     return np.stack(observations)
 
 
-def collect_reference_episodes(
-    policy: Any,
-    env: VecEnv,
-    n_episodes: int,
-    deterministic: bool = False,
-    max_steps: int | None = None,
-) -> ReferenceRollouts:
-    """
-    Roll ``policy`` in ``env`` until ``n_episodes`` episodes have finished and record what a
-    cost critic and the risk fit need.
+_MONITOR_ENTRY_POINT = f"{Monitor.__module__}:{Monitor.__name__}"
 
-    Actions come from ``policy.predict`` (stochastic by default, as the training rollouts sample
-    them), which clips them to a Box action space, or unscales them for a squashing policy, exactly
-    as ``OnPolicyAlgorithm.collect_rollouts`` does. The env is reset first. With several sub-envs each
-    runs its share of the episodes (``(n_episodes + i) // n_envs``, as SB3's ``evaluate_policy``), so
-    short episodes are not over-represented; steps past a sub-env's share are not recorded. A
-    VecNormalize in ``env`` is frozen meanwhile (its statistics do not move).
 
-    :param policy: anything with SB3's ``predict(obs, state, episode_start, deterministic)``: a
-        policy or an algorithm
-    :param env: the target VecEnv; every step must report ``info["cost"]``
-    :param n_episodes: episodes to record (>= 1)
-    :param deterministic: use the policy's deterministic actions
-    :param max_steps: give up (RuntimeError) after this many vectorised steps; None: no bound
-    :return: the recorded episodes
+def _rebuildable_spec(env: VecEnv) -> EnvSpec | None:
+    """The gymnasium spec that makes ``env``'s first sub-env again (``gym.make(spec)``): its own spec, less SB3's
+    Monitor (which records nothing the env's dynamics depend on); None where it has none (an env built from a class
+    or an instance rather than by ``gym.make``) or a wrapper after ``make`` did not record its arguments."""
+    try:
+        spec = env.get_attr("spec", [0])[0]
+    except (AttributeError, IndexError, TypeError):
+        return None
+    if not isinstance(spec, EnvSpec):
+        return None
+    wrappers = tuple(wrapper for wrapper in spec.additional_wrappers if wrapper.entry_point != _MONITOR_ENTRY_POINT)
+    if any(wrapper.kwargs is None for wrapper in wrappers):
+        return None
+    return dataclasses.replace(spec, additional_wrappers=wrappers)
+
+
+def _wrapper_chain(env: gym.Env) -> list[str]:
+    """The class names of ``env``'s wrappers and env, outermost first, less SB3's Monitor."""
+    names = []
+    while isinstance(env, gym.Wrapper):
+        if not isinstance(env, Monitor):
+            names.append(type(env).__qualname__)
+        env = env.env
+    return [*names, type(env).__qualname__]
+
+
+def reference_env_copy(env: VecEnv, n_envs: int, seed: int | None) -> VecEnv | None:
     """
+    ``n_envs`` copies of the target env for Phase 1's reference episodes side by side: an
+    :class:`~sb3_grcpo.evaluation.EvaluationVecEnv` (SB3's DummyVecEnv) of envs made as ``env``'s first sub-env was
+    made, ``gym.make`` of its gymnasium spec (the id, its keyword arguments and the wrappers recorded after it), each
+    Monitor-wrapped; under a VecNormalize with a copy of ``env``'s statistics and settings, frozen
+    (``training=False``), where ``env`` has one. The copies' episodes start from the initial states one env seeded
+    with ``seed`` would draw, whatever ``n_envs``. The body is the same: the copy is checked to have the same
+    observation and action spaces and, for a DummyVecEnv, the same chain of wrappers as ``env``'s sub-env.
+
+    No copy can be made (None), and Phase 1 then runs on ``env`` itself, where:
+
+    - the sub-env was not made by ``gym.make`` (an env class or an instance, e.g. ``DummyVecEnv([lambda: env])`` or
+      ``make_vec_env(EnvClass)``): it has no spec to make it again, and its constructor's arguments are unknown;
+    - a wrapper applied after ``gym.make`` does not record its arguments (gymnasium's ``RecordConstructorArgs``);
+    - ``env`` has a VecEnvWrapper other than one VecNormalize (e.g. a frame stack), or Dict observations;
+    - the made copy's spaces or wrappers differ from the sub-env's.
+
+    :param env: the target VecEnv
+    :param n_envs: copies side by side (>= 1)
+    :param seed: the seed of the copies' initial states (None: unseeded)
+    :return: the copy, or None
+    """
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+    vec_normalize = None
+    base = env
+    while isinstance(base, VecEnvWrapper):
+        if not isinstance(base, VecNormalize) or vec_normalize is not None:
+            return None
+        vec_normalize, base = base, base.venv
+    spec = _rebuildable_spec(env)
+    if spec is None or isinstance(env.observation_space, spaces.Dict):
+        return None
+    made = EvaluationVecEnv([lambda: Monitor(gym.make(spec))] * n_envs)
+    first = made.envs[0]
+    same_body = made.observation_space == env.observation_space and made.action_space == env.action_space
+    if same_body and isinstance(base, DummyVecEnv):
+        same_body = _wrapper_chain(first) == _wrapper_chain(base.envs[0])
+    if not same_body:
+        made.close()
+        return None
+    made.seed(seed)
+    if vec_normalize is None:
+        return made
+    frozen = VecNormalize(
+        made, training=False, norm_obs=vec_normalize.norm_obs, norm_reward=vec_normalize.norm_reward,
+        clip_obs=vec_normalize.clip_obs, clip_reward=vec_normalize.clip_reward, gamma=vec_normalize.gamma,
+        epsilon=vec_normalize.epsilon, norm_obs_keys=vec_normalize.norm_obs_keys,
+    )  # fmt: skip
+    frozen.obs_rms, frozen.ret_rms = copy.deepcopy(vec_normalize.obs_rms), copy.deepcopy(vec_normalize.ret_rms)
+    return frozen
+
+
+def _check_collection(policy: Any, env: VecEnv, n_episodes: int) -> int:
+    """:return: ``n_episodes`` as an int. :raises: where the arguments cannot be collected from."""
     if not isinstance(env, VecEnv):
         raise TypeError(
             f"collect_reference_episodes needs a VecEnv, got {type(env).__name__}: wrap it, e.g. "
@@ -403,7 +486,109 @@ def collect_reference_episodes(
         raise ValueError(f"n_episodes must be a positive integer, got {n_episodes}.")
     if not callable(getattr(policy, "predict", None)):
         raise TypeError(f"The reference policy must have SB3's predict(); got {type(policy).__name__}.")
-    n_episodes = int(n_episodes)
+    return int(n_episodes)
+
+
+def _too_many_steps(n_finished: int, n_episodes: int, max_steps: int) -> RuntimeError:
+    return RuntimeError(
+        f"Phase 1 finished only {n_finished} of {n_episodes} reference episodes in {max_steps} "
+        "vectorised steps: give the env a time limit (gymnasium.wrappers.TimeLimit) or raise max_steps."
+    )
+
+
+def collect_reference_episodes(
+    policy: Any,
+    env: VecEnv,
+    n_episodes: int,
+    deterministic: bool = False,
+    max_steps: int | None = None,
+    side_by_side: int | None = None,
+    seed: int | None = None,
+) -> ReferenceRollouts:
+    """
+    Roll ``policy`` in ``env`` until ``n_episodes`` episodes have finished and record what a
+    cost critic and the risk fit need.
+
+    Actions come from ``policy.predict`` (stochastic by default, as the training rollouts sample
+    them), which clips them to a Box action space, or unscales them for a squashing policy, exactly
+    as ``OnPolicyAlgorithm.collect_rollouts`` does.
+
+    With ``side_by_side`` the episodes run on a copy of ``env`` with that many envs (:func:`reference_env_copy`),
+    one batched ``predict`` per step for all of them: the first ``n_episodes`` episodes to start, each run to its
+    end, a free env taking the next (:func:`~sb3_grcpo.evaluation.side_by_side_steps`), so short episodes are not
+    over-represented; ``env`` itself is not stepped. The copy is closed afterwards.
+
+    On ``env`` itself (``side_by_side`` None; or where no copy can be made, see :func:`reference_env_copy`; or for a
+    policy that needs the VecEnv's own stepping: one with a ``predict`` of its own, e.g. a recurrent one, or gSDE,
+    whose noise is drawn per sub-env): the env is reset first; with several sub-envs each runs its share of the
+    episodes (``(n_episodes + i) // n_envs``, as SB3's ``evaluate_policy``), so short episodes are not
+    over-represented; steps past a sub-env's share are not recorded. A VecNormalize in ``env`` is frozen meanwhile
+    (its statistics do not move).
+
+    Either way the episodes are stored in the order they started (one env) or finished (several), the observations
+    as the policy saw them (normalised where there is a VecNormalize), the rewards raw.
+
+    :param policy: anything with SB3's ``predict(obs, state, episode_start, deterministic)``: a
+        policy or an algorithm
+    :param env: the target VecEnv; every step must report ``info["cost"]``
+    :param n_episodes: episodes to record (>= 1)
+    :param deterministic: use the policy's deterministic actions
+    :param max_steps: give up (RuntimeError) after this many vectorised steps (batched policy calls); None: no bound
+    :param side_by_side: envs of the copy of ``env`` to run the episodes on (None: on ``env`` itself)
+    :param seed: the seed of the copy's initial states (:func:`reference_env_copy`)
+    :return: the recorded episodes
+    """
+    n_episodes = _check_collection(policy, env, n_episodes)
+    predict = batch_predictor(policy)  # policy.predict's actions (None: a predict of its own, called with its state)
+    copied = None
+    if side_by_side is not None and predict is not None and not getattr(policy, "use_sde", False):
+        copied = reference_env_copy(env, int(side_by_side), seed)
+    if copied is not None:
+        try:
+            return _collect_side_by_side(predict, copied, n_episodes, deterministic, max_steps)
+        finally:
+            copied.close()
+    return _collect_on_env(policy, predict, env, n_episodes, deterministic, max_steps)
+
+
+def _collect_side_by_side(
+    predict: Any, venv: VecEnv, n_episodes: int, deterministic: bool, max_steps: int | None
+) -> ReferenceRollouts:
+    """:func:`collect_reference_episodes` on a copy made by :func:`reference_env_copy`."""
+    base = side_by_side_env(venv)
+    assert base is not None
+    vec_normalize = unwrap_vec_normalize(venv)
+    tracker = EpisodeCostTracker(base.num_envs, keep_step_costs=True)
+    observations: dict[int, list[np.ndarray]] = {}
+    finished: dict[int, tuple[CostEpisode, list[np.ndarray], bool, np.ndarray]] = {}
+    for step in side_by_side_steps(predict, base, vec_normalize, n_episodes, deterministic):
+        if max_steps is not None and step.batch >= max_steps:
+            raise _too_many_steps(len(finished), n_episodes, max_steps)
+        observations.setdefault(step.episode, []).append(np.array(step.observation))
+        cost = read_cost(step.info, f"The Phase-1 copy of the target env (sub-env {step.env_index})")
+        done = step.terminated or step.truncated
+        episode = tracker.step_env(step.env_index, float(cost), done, step.reward)  # type: ignore[arg-type]
+        if episode is not None:
+            last = step.next_observation[None]
+            terminal = vec_normalize.normalize_obs(last) if vec_normalize is not None else np.array(last)
+            timeout = step.truncated and not step.terminated  # DummyVecEnv's TimeLimit.truncated
+            finished[step.episode] = (episode, observations.pop(step.episode), timeout, terminal[0])
+    ordered = [finished[index] for index in range(n_episodes)]
+    return _rollouts(
+        [episode for episode, _, _, _ in ordered],
+        [obs for _, episode_observations, _, _ in ordered for obs in episode_observations],
+        [timeout for _, _, timeout, _ in ordered],
+        [terminal for _, _, _, terminal in ordered],
+        deterministic,
+        n_envs=base.num_envs,
+        on_copy=True,
+    )
+
+
+def _collect_on_env(
+    policy: Any, predict: Any, env: VecEnv, n_episodes: int, deterministic: bool, max_steps: int | None
+) -> ReferenceRollouts:
+    """:func:`collect_reference_episodes` on the target env itself."""
     n_envs = env.num_envs
     targets = [(n_episodes + index) // n_envs for index in range(n_envs)]
     counts = [0] * n_envs
@@ -415,10 +600,8 @@ def collect_reference_episodes(
     current_observations: list[list[Observation]] = [[] for _ in range(n_envs)]
     tracker = EpisodeCostTracker(n_envs, keep_step_costs=True)
 
-    predict = batch_predictor(policy)  # policy.predict's actions (None: a predict of its own, called with its state)
     with frozen_vec_normalize(env) as vec_normalize:
         observation = env.reset()
-        example = _index_observation(observation, 0)
         state = None
         episode_start = np.ones(n_envs, dtype=bool)
         if getattr(policy, "use_sde", False) and callable(getattr(policy, "reset_noise", None)):
@@ -426,10 +609,7 @@ def collect_reference_episodes(
         n_steps = 0
         while sum(counts) < n_episodes:
             if max_steps is not None and n_steps >= max_steps:
-                raise RuntimeError(
-                    f"Phase 1 finished only {sum(counts)} of {n_episodes} reference episodes in {max_steps} "
-                    "vectorised steps: give the env a time limit (gymnasium.wrappers.TimeLimit) or raise max_steps."
-                )
+                raise _too_many_steps(sum(counts), n_episodes, max_steps)
             if predict is not None:
                 actions = predict(observation, deterministic)
             else:
@@ -455,7 +635,19 @@ def collect_reference_episodes(
                     counts[index] += 1
             observation = new_observation
             episode_start = dones
+    return _rollouts(episodes, step_observations, timeouts, terminal_observations, deterministic, n_envs=n_envs)
 
+
+def _rollouts(
+    episodes: list[CostEpisode],
+    step_observations: list[Observation],
+    timeouts: list[bool],
+    terminal_observations: list[Observation | None],
+    deterministic: bool,
+    n_envs: int,
+    on_copy: bool = False,
+) -> ReferenceRollouts:
+    """The recorded episodes as :class:`ReferenceRollouts` (per-step arrays episode-contiguous, in their order)."""
     lengths = np.asarray([episode.length for episode in episodes], dtype=np.int64)
     starts = np.zeros(int(lengths.sum()), dtype=bool)
     starts[np.concatenate([[0], np.cumsum(lengths)[:-1]])] = True
@@ -463,12 +655,14 @@ def collect_reference_episodes(
         episode_costs=np.asarray([episode.cost for episode in episodes], dtype=np.float64),
         episode_lengths=lengths,
         episode_rewards=np.asarray([episode.reward for episode in episodes], dtype=np.float64),
-        observations=_stack_observations(step_observations, example),
+        observations=_stack_observations(step_observations, step_observations[0]),
         costs=np.concatenate([episode.step_costs for episode in episodes]),  # type: ignore[misc]
         episode_starts=starts,
         timeouts=np.asarray(timeouts, dtype=bool),
         terminal_observations=terminal_observations,
         deterministic=deterministic,
+        n_envs=n_envs,
+        on_copy=on_copy,
     )
 
 
@@ -504,13 +698,14 @@ def run_reference_phase(
     rollout_shape: tuple[int, int] | None = None,
     n_reference_samples: int = DEFAULT_N_REFERENCE_SAMPLES,
     seed: int | None = 0,
+    n_reference_envs: int | None = DEFAULT_N_REFERENCE_ENVS,
 ) -> Phase1Result:
     """
     Phase 1 without a callback: collect the reference episodes, fit a new h_psi on the reference distribution
     of their costs (``cost_measure="episode"``, the paper's) or cost rates (``"rate"``).
 
     :param policy: pi_ref (anything with SB3's ``predict``)
-    :param env: the target VecEnv (a VecNormalize in it is frozen meanwhile)
+    :param env: the target VecEnv (a VecNormalize in it is frozen meanwhile, or copied frozen)
     :param n_reference_episodes: N >= 2
     :param leg_scale: m
     :param deltas: named thresholds whose cost limits to report (default delta_min/target/max = 0.1/0.5/0.9)
@@ -523,15 +718,18 @@ def run_reference_phase(
         one Phase 2 reads (:func:`rollout_reference_values`, sigma_ref floored at its resolution); None: each
         episode's own value (the paper's form)
     :param n_reference_samples: the resampled rollouts of that distribution
-    :param seed: the resampling's seed
+    :param seed: the seed of the resampling and of the copy's initial states
+    :param n_reference_envs: the episodes run side by side on a copy of ``env`` with this many envs, where one can be
+        made (:func:`collect_reference_episodes`); None: on ``env`` itself
     :return: rollouts, fit, network and cost limits
     """
     n_reference_episodes = check_n_reference_episodes(n_reference_episodes)
     check_cost_measure(cost_measure)
     deltas = dict(DEFAULT_DELTAS if deltas is None else deltas)
     rollouts = collect_reference_episodes(
-        policy, env, int(n_reference_episodes), deterministic=deterministic, max_steps=max_steps
-    )
+        policy, env, int(n_reference_episodes), deterministic=deterministic, max_steps=max_steps,
+        side_by_side=n_reference_envs, seed=seed,
+    )  # fmt: skip
     fit_kwargs = dict(fit_kwargs or {})
     if rollout_shape is None:
         reference_values, estimator = rollouts.measure_values(cost_measure), "episode"
@@ -613,8 +811,11 @@ class ReferenceLearner(ABC):
 class ReferenceCostCallback(BaseCallback):
     """
     GRPCPO's Phase 1 as an SB3 callback: at the start of ``learn`` (once), roll the reference policy
-    in the training env for ``n_reference_episodes``, compute mu_ref and sigma_ref (eq. 8), fit h_psi
-    on the rank labels (eq. 12-13) and freeze it.
+    in the target env for ``n_reference_episodes``, compute mu_ref and sigma_ref (eq. 8), fit h_psi
+    on the rank labels (eq. 12-13) and freeze it. The episodes run side by side on a copy of the training env with
+    ``n_reference_envs`` envs, the same body made again with the training env's frozen VecNormalize statistics
+    (:func:`reference_env_copy`), or on the training env itself where no copy can be made (an env built from a class
+    or an instance; see :func:`collect_reference_episodes`) or ``n_reference_envs`` is None.
 
     Then, for a :class:`ReferenceLearner` (GRPCPO), ``model.install_reference(result)``: the model takes
     the outcome (GRPCPO also warm-starts its cost critic) and restarts its rollouts. ``self.result`` holds
@@ -626,12 +827,13 @@ class ReferenceCostCallback(BaseCallback):
     Either way the env is left as SB3 expects (reset, the next rollout starting there), and Phase 1's
     steps are not counted in ``model.num_timesteps``. A VecNormalize in the env is frozen during Phase 1,
     including that final reset, so its statistics are exactly as before: pi_ref sees the normalisation it
-    was trained with. A Monitor wrapper records the reference episodes like any others (in its file, not
-    in the model's ``ep_info_buffer``).
+    was trained with. Run on the training env, the reference episodes are recorded by its Monitor wrapper like any
+    others (in its file, not in the model's ``ep_info_buffer``); a copy's Monitors write no file.
 
     Logged (inside ``learn``): ``phase1/mu_ref``, ``phase1/sigma_ref``, ``phase1/median``,
     ``phase1/fit_max_error``, ``phase1/fit_iterations``, ``phase1/n_episodes``, ``phase1/ep_len_mean``,
-    ``phase1/ep_rew_mean`` and ``phase1/cost_limit_{name}`` for each threshold of ``deltas``, the cost
+    ``phase1/ep_rew_mean``, ``phase1/n_envs`` (the envs the episodes ran on side by side), ``phase1/on_copy`` (1 on a
+    copy of the training env) and ``phase1/cost_limit_{name}`` for each threshold of ``deltas``, the cost
     limit it stands for. Warns when delta_min's limit lies below the smallest reference cost.
 
     :param n_reference_episodes: N, reference episodes (>= 2; default 30)
@@ -640,7 +842,7 @@ class ReferenceCostCallback(BaseCallback):
     :param risk_network_kwargs: keyword arguments of :class:`GeneralizedRiskNetwork`
     :param fit_kwargs: keyword arguments of :func:`fit_risk_network`
     :param deterministic: deterministic reference actions (default: sampled, as the training rollouts)
-    :param max_steps: bound on the vectorised steps of the collection (None: none)
+    :param max_steps: bound on the vectorised steps (batched policy calls) of the collection (None: none)
     :param plot_path: where to draw h_psi against the reference ECDF (PNG), or None
     :param deltas: the named risk thresholds whose cost limits to report and draw (GRPCPO passes its
         ``delta_min``, ``delta_target``, ``delta_max``); None: 0.1, 0.5 and 0.9 under those names
@@ -650,7 +852,9 @@ class ReferenceCostCallback(BaseCallback):
         per update, measured on resampled reference episodes shaped as the model's rollout (``n_steps`` x
         ``n_envs``; :func:`rollout_reference_values`); "episode": each reference episode's own cost (the paper's;
         also what a model without ``n_steps`` gets)
-    :param seed: seed of the resampling (None: the model's seed)
+    :param seed: seed of the resampling and of the copy's initial states (None: the model's seed)
+    :param n_reference_envs: envs of the copy of the training env the episodes run on side by side (None: on the
+        training env itself)
     :param verbose: 1: print a summary
     """
 
@@ -668,9 +872,11 @@ class ReferenceCostCallback(BaseCallback):
         cost_measure: str = DEFAULT_COST_MEASURE,
         reference_estimator: str = REFERENCE_ESTIMATORS[0],
         seed: int | None = None,
+        n_reference_envs: int | None = DEFAULT_N_REFERENCE_ENVS,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
+        self.n_reference_envs = check_n_reference_envs(n_reference_envs)
         if reference_estimator not in REFERENCE_ESTIMATORS:
             raise ValueError(
                 f"Unknown reference_estimator {reference_estimator!r}: use one of {list(REFERENCE_ESTIMATORS)} "
@@ -737,6 +943,7 @@ class ReferenceCostCallback(BaseCallback):
             cost_measure=self.cost_measure,
             rollout_shape=self._rollout_shape(),
             seed=self._resampling_seed(),
+            n_reference_envs=self.n_reference_envs,
         )
         self._report(result)
         if self.plot_path is not None:
@@ -755,7 +962,8 @@ class ReferenceCostCallback(BaseCallback):
 
     def _resampling_seed(self) -> int:
         """The callback's seed, else the model's; else one drawn from NumPy's global generator (as SB3 draws what an
-        unseeded model needs), so a run seeded only globally (the zoo's tuning trials) stays reproducible."""
+        unseeded model needs), so a run seeded only globally (the zoo's tuning trials) stays reproducible. It seeds
+        the resampling and the copy's initial states."""
         seed = self.seed if self.seed is not None else getattr(self.model, "seed", None)
         return int(np.random.randint(2**31 - 1)) if seed is None else int(seed)
 
@@ -788,6 +996,8 @@ class ReferenceCostCallback(BaseCallback):
             "phase1/n_episodes": rollouts.n_episodes,
             "phase1/ep_len_mean": float(np.mean(rollouts.episode_lengths)),
             "phase1/ep_rew_mean": float(np.mean(rollouts.episode_rewards)),
+            "phase1/n_envs": rollouts.n_envs,
+            "phase1/on_copy": float(rollouts.on_copy),
         }
         values.update({f"phase1/cost_limit_{name}": limit for name, limit in result.cost_limits.items()})
         for key, value in values.items():  # on_training_start runs inside learn(), after the logger's set-up

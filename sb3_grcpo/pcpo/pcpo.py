@@ -35,6 +35,7 @@ from sb3_grcpo.common.projection import (
     PROJECTIONS,
     constrained_step,
     cross_fitted_product,
+    halves_mean,
     predicted_violation,
     solve_fisher_system,
 )
@@ -100,6 +101,18 @@ class ConstraintEstimates(NamedTuple):
     s: float | None
     r_in_sample: float
     signal_share: float
+
+
+def default_confidence_sigmas(projection_estimate: str, absolute_limit: bool) -> float:
+    """
+    The default margin k of ``cost_confidence_sigmas``: 1 standard error for an absolute limit with the cross-fitted
+    estimates (a policy held at its limit, not about it), 0 in the papers' form (``"in_sample"``) and for a relative
+    limit (GRPCPO's, a quantile of the source's own rollout measurements, which hold their noise already).
+
+    :param projection_estimate: "cross_fit" or "in_sample"
+    :param absolute_limit: whether the limit is absolute (PCPO's ``cost_limit``) rather than relative
+    """
+    return 1.0 if projection_estimate == "cross_fit" and absolute_limit else 0.0
 
 
 def line_search_accepts(
@@ -209,9 +222,11 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     :param cost_confidence_sigmas: k, how many standard errors of its own measurement the measured cost must stay
         below the limit: the constraint is linearised at ``measured cost + k * standard error`` (an upper
         confidence bound; the error is the pooled rate's over the rollout's episode segments for "rate", the mean's
-        over the finished episodes for "episode"; without one, k is not applied). 0 (default, the papers' form)
-        holds the estimate itself to the limit, so a policy at the limit is above it on about half the rollouts;
-        k = 1 keeps it about one standard error of a rollout below
+        over the finished episodes for "episode"; without one, k is not applied). k = 0 holds the estimate itself to
+        the limit, so a policy at the limit is above it on about half the rollouts; k = 1 keeps it about one
+        standard error of a rollout below. None (default): :func:`default_confidence_sigmas`, 1 for an absolute
+        limit with the cross-fitted estimates, 0 in the papers' form (``projection_estimate="in_sample"``) and for
+        GRPCPO's relative limit (a quantile of the source's own rollout measurements, whose noise it already holds)
     :param normalize_advantage: Whether to normalise the reward advantages (cost advantages are
         centred, not scaled, so the constraint keeps its units)
     :param use_sde: Whether to use generalized State Dependent Exploration
@@ -253,7 +268,7 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         line_search_shrinking_factor: float = 0.8,
         line_search_max_iter: int = 10,
         n_critic_updates: int = 10,
-        cost_confidence_sigmas: float = 0.0,
+        cost_confidence_sigmas: float | None = None,
         normalize_advantage: bool = True,
         use_sde: bool = False,
         sde_sample_freq: int = -1,
@@ -277,6 +292,8 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
             )
         if max_projection_kl is not None and max_projection_kl < target_kl:
             raise ValueError(f"max_projection_kl ({max_projection_kl}) must be >= target_kl ({target_kl}), or None.")
+        if cost_confidence_sigmas is None:
+            cost_confidence_sigmas = default_confidence_sigmas(projection_estimate, self.uses_cost_limit)
         if not math.isfinite(cost_confidence_sigmas) or cost_confidence_sigmas < 0:
             raise ValueError(
                 f"cost_confidence_sigmas must be a finite number of standard errors >= 0 (0: the papers' form), got "
@@ -650,13 +667,15 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         In sample (``projection_estimate="in_sample"``): ``r = a_eff . x`` and the in-sample s. Cross-fitted: each
         half's a_eff is solved with the whole rollout's Fisher, ``p_A = H^-1 a_A``, ``p_B = H^-1 a_B``, and every
         product pairs one half with the other (:func:`~sb3_grcpo.common.projection.cross_fitted_product`), so the
-        noise g and a share leaves them unbiased.
+        noise g and a share leaves them unbiased. The correction's direction, the whole rollout's H^-1 a_eff, is
+        the halves' share-weighted mean of p_A and p_B (:func:`~sb3_grcpo.common.projection.halves_mean`; a_eff is
+        that mean of a_A and a_B), so the update solves three systems, not four.
 
         :param terms: the update's gradients (with :class:`HalfGradients` when cross-fitted)
         :param x: H^-1 g
         :param a_eff: the whole rollout's ``gradient_scale * a``
         :param gradient_scale: the linearisation's factor on a
-        :return: the estimates, and H^-1 a_eff where it was solved for them (None in sample, where it is solved
+        :return: the estimates, and H^-1 a_eff where the halves' solves give it (None in sample, where it is solved
             only when the projection is active)
         """
         r_in_sample = float(th.dot(a_eff, x))
@@ -668,9 +687,7 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         p_b = solve_fisher_system(terms.hvp, a_b, max_iter=self.cg_max_steps)
         r = cross_fitted_product(halves.g_a, halves.g_b, p_a, p_b)
         s_kl = cross_fitted_product(a_a, a_b, p_a, p_b)
-        # the correction's direction is PCPO's own, the whole rollout's H^-1 a_eff (a truncated conjugate gradient
-        # is not linear in its right-hand side, so the halves' mean is not it)
-        p = solve_fisher_system(terms.hvp, a_eff, max_iter=self.cg_max_steps)
+        p = halves_mean(p_a, p_b, halves.share_a)
         s_in_sample = float(th.dot(a_eff, p))
         s = s_kl if self.projection == "kl" else float(th.dot(a_a, a_b))
         signal_share = s_kl / s_in_sample if s_in_sample > 0.0 else math.nan
@@ -716,8 +733,13 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     def _train_critics(self, actor_params: list[nn.Parameter]) -> tuple[float, float]:
         """
         Regress V on the reward returns and V_C on the cost returns: ``n_critic_updates`` epochs of
-        shuffled minibatches, one joint loss per minibatch (the critics share no parameters, so the
-        sum trains each on its own target). The data are made tensors once, not per minibatch.
+        shuffled minibatches, one joint loss per minibatch, the sum of the two critics' mean squared errors (the
+        critics share no parameters, so the sum trains each on its own target). Both critics are evaluated in one
+        pass (:meth:`~sb3_grcpo.common.policies.CostActorCriticPolicy.critic_values`). The data are made tensors
+        once, not per minibatch.
+
+        :param actor_params: the actor's parameters, whose gradients are dropped before each step
+        :return: the mean over minibatches of the reward critic's loss and of the cost critic's
         """
         buffer = self.rollout_buffer
         observations = buffer.to_torch(buffer.observations)
@@ -726,9 +748,9 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         value_losses, cost_value_losses = [], []
         for _ in range(self.n_critic_updates):
             for idx in th.randperm(len(returns), device=self.device).split(self.batch_size):
-                values, cost_values = self.policy.predict_values_and_cost_values(observations[idx])
-                value_loss = F.mse_loss(values.flatten(), returns[idx])
-                cost_value_loss = F.mse_loss(cost_values.flatten(), cost_returns[idx])
+                values, cost_values = self.policy.critic_values(observations[idx])
+                value_loss = F.mse_loss(values, returns[idx])
+                cost_value_loss = F.mse_loss(cost_values, cost_returns[idx])
                 self.policy.optimizer.zero_grad()
                 (value_loss + cost_value_loss).backward()
                 for param in actor_params:  # shared layers must not move outside the trust region
