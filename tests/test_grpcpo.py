@@ -211,7 +211,9 @@ def test_bad_hyperparameters_are_refused(kwargs, message):
 
 
 def test_chain_recovery_moves_the_policy_down_the_cost(tmp_path):
-    """Where h_psi is flat the chain form's recovery step used slope * T * a (slope ~ 0): KL 0, logged as a full step."""
+    """Where h_psi is flat the chain form's recovery step used slope * T * a (slope ~ 0): KL 0, logged as a full step.
+    Here nearly every action costs, so the cost gradient rests on the few that do not and one recovery step moves the
+    mean either way; five (2,400 steps) moved it down on 3 of 4 seeds, two (1,200 steps) on 2 or 3 of 5."""
     source = PPO.load(bandit_source(tmp_path))
     with th.no_grad():
         source.policy.action_net.bias -= 1.0  # a cautious reference: episode costs ~3
@@ -230,7 +232,7 @@ def test_chain_recovery_moves_the_policy_down_the_cost(tmp_path):
     with th.no_grad():
         mean_before = model.policy.get_distribution(probe).distribution.mean.mean().item()
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
-    model.learn(1200, reset_num_timesteps=False)
+    model.learn(2400, reset_num_timesteps=False)
     model.logger.close()
     with th.no_grad():
         mean_after = model.policy.get_distribution(probe).distribution.mean.mean().item()

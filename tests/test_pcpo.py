@@ -223,7 +223,10 @@ def run_walk_stop(n_envs=1, seed=0):
 def test_episode_measure_learns_to_end_episodes_and_the_rate_measure_does_not(measure):
     """Known answer: stopping lowers the episode cost but not the cost rate (RunWalkStopEnv's docstring). The limit
     is held as it is (no confidence margin): a margin would lower the rate the policy aims at below walking's 0.2,
-    where only stopping's zero-cost steps reach it."""
+    where only stopping's zero-cost steps reach it. Under the rate measure the policy takes 40,000 steps to give up
+    stopping: after 20,000 its mean episode length (12.4-20 of 20) was below the 18 asserted here on 4 of 8 seeds with
+    the update that solved four systems and 3 of 4 with this one; after 40,000 it ran every episode to the time-out
+    on both seeds tried."""
     horizon = RunWalkStopEnv().horizon
     th.manual_seed(0)
     model = PCPO(
@@ -236,7 +239,7 @@ def test_episode_measure_learns_to_end_episodes_and_the_rate_measure_does_not(me
         learning_rate=3e-3,
         policy_kwargs=dict(net_arch=[32, 32]),
         seed=0,
-    ).learn(20_000)
+    ).learn(40_000 if measure == "rate" else 20_000)
     stats = evaluate_with_cost(model, run_walk_stop(seed=100), n_eval_episodes=50, deterministic=False)
     if measure == "episode":
         assert stats["mean_length"] < 0.75 * horizon  # it meets the budget by stopping early
