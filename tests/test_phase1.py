@@ -414,7 +414,14 @@ def test_the_copy_is_the_same_body_with_the_frozen_statistics():
     for _ in range(30):  # statistics with some history
         env.step(np.zeros((2, 1), dtype=np.float32))
     copy = reference_env_copy(env, 3, seed=0)
-    assert isinstance(copy, VecNormalize) and copy.num_envs == 3 and not copy.training
+    spec = phase1_module._rebuildable_spec(env)
+    made = None if spec is None else gym.make(spec)
+    why = (
+        f"no copy: spec {spec}; wrappers of the env {phase1_module._wrapper_chain(env.venv.envs[0])}, of a remake "
+        f"{None if made is None else phase1_module._wrapper_chain(made)}"
+    )
+    assert isinstance(copy, VecNormalize), why
+    assert copy.num_envs == 3 and not copy.training
     assert copy.obs_rms is not env.obs_rms
     np.testing.assert_array_equal(copy.obs_rms.mean, env.obs_rms.mean)
     np.testing.assert_array_equal(copy.obs_rms.var, env.obs_rms.var)
