@@ -426,7 +426,7 @@ def test_the_copy_is_the_same_body_with_the_frozen_statistics():
     np.testing.assert_array_equal(copy.obs_rms.mean, env.obs_rms.mean)
     np.testing.assert_array_equal(copy.obs_rms.var, env.obs_rms.var)
     assert (copy.clip_obs, copy.gamma, copy.epsilon, copy.norm_reward) == (4.0, 0.9, env.epsilon, env.norm_reward)
-    assert phase1_module._wrapper_chain(copy.venv.envs[0]) == phase1_module._wrapper_chain(env.venv.envs[0])
+    assert phase1_module._same_wrappers(copy.venv.envs[0], env.venv.envs[0])
     assert isinstance(copy.venv.envs[0], Monitor)
     copy.close()
     rollouts = collect_reference_episodes(_ppo(env).policy, env, 12, side_by_side=4, seed=0)
@@ -461,3 +461,16 @@ def test_phase1_runs_on_the_env_itself_where_no_copy_can_be_made():
     assert not on_env.on_copy
     with pytest.raises(ValueError, match="n_reference_envs"):
         ReferenceCostCallback(5, n_reference_envs=0)
+
+
+def test_a_copy_is_made_when_the_zoo_patches_gymnasiums_time_limit():
+    """RL Zoo's import patches the TimeLimit that ``gym.make`` applies (``PatchedTimeLimit``, a subclass): a target env
+    made before the patch still gets its copy."""
+    from gymnasium.wrappers import TimeLimit
+
+    wrapped = _fall_or_run(n_envs=2, wrapper_class=TimeLimit, wrapper_kwargs=dict(max_episode_steps=1000))
+    import rl_zoo3.gym_patches  # noqa: F401  (the zoo's import patches gymnasium's TimeLimit)
+
+    copy = reference_env_copy(wrapped, 3, seed=0)
+    assert copy is not None and copy.num_envs == 3
+    copy.close()

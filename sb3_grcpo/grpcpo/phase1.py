@@ -421,6 +421,24 @@ def _wrapper_chain(env: gym.Env) -> list[str]:
     return [*names, type(env).__qualname__]
 
 
+def _same_wrappers(made: gym.Env, original: gym.Env) -> bool:
+    """Whether two envs have the same chain of wrappers and env (less SB3's Monitor), a class and its subclass counting
+    as one (e.g. RL Zoo's ``PatchedTimeLimit``, which ``gym.make`` applies once the zoo is imported, for ``TimeLimit``)."""
+
+    def chain(env: gym.Env) -> list[type]:
+        classes = []
+        while isinstance(env, gym.Wrapper):
+            if not isinstance(env, Monitor):
+                classes.append(type(env))
+            env = env.env
+        return [*classes, type(env)]
+
+    made_chain, original_chain = chain(made), chain(original)
+    return len(made_chain) == len(original_chain) and all(
+        issubclass(a, b) or issubclass(b, a) for a, b in zip(made_chain, original_chain, strict=True)
+    )
+
+
 def reference_env_copy(env: VecEnv, n_envs: int, seed: int | None) -> VecEnv | None:
     """
     ``n_envs`` copies of the target env for Phase 1's reference episodes side by side: an
@@ -459,7 +477,7 @@ def reference_env_copy(env: VecEnv, n_envs: int, seed: int | None) -> VecEnv | N
     first = made.envs[0]
     same_body = made.observation_space == env.observation_space and made.action_space == env.action_space
     if same_body and isinstance(base, DummyVecEnv):
-        same_body = _wrapper_chain(first) == _wrapper_chain(base.envs[0])
+        same_body = _same_wrappers(first, base.envs[0])
     if not same_body:
         made.close()
         return None
