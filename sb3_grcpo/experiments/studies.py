@@ -265,6 +265,21 @@ _COST_MEASURE_STAGES = (
     Stage("measure", ("Walker2d",), ("LongLeg",), (0, 1, 2), 150_000),
 )
 
+#: The 15 binding cells of the update screens (ten misses and five kept cells of the update that projects every
+#: violated update): PCPO rate from scratch, the cost-measure study's and the robustness study's.
+_SCREEN_FROM_SCRATCH: tuple[Stage, ...] = (
+    Stage("compare", ("HalfCheetah",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
+    Stage("compare", ("HalfCheetah",), ("ShortLeg",), (1,), 300_000, ("pcpo_rate",)),
+    Stage("compare", ("Walker2d",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
+    Stage("compare", ("Walker2d",), ("ShortLeg",), (0, 1, 2), 300_000, ("pcpo_rate",)),
+)
+_SCREEN_COST_MEASURE: tuple[Stage, ...] = (
+    Stage("measure", ("Hopper",), ("LongLeg",), (0, 1), 150_000, ("pcpo_rate",)),
+    Stage("measure", ("Hopper",), ("ShortLeg",), (0, 2), 150_000, ("pcpo_rate",)),
+    Stage("measure", ("Walker2d",), ("LongLeg",), (0,), 150_000, ("pcpo_rate",)),
+)
+_SCREEN_ROBUSTNESS: tuple[Stage, ...] = (Stage("robust", ("Hopper",), ("LongLeg",), (1, 2), 250_000, ("pcpo_rate",)),)
+
 #: Every study, by name.
 STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
     StudyPlan(
@@ -433,12 +448,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the limit held at the measured cost plus one standard error "
         "(cost_confidence_sigmas=1), on 8 cells of pcpo_rate_option_every_violation (6 of its misses, 2 kept)",
         f"{_UPDATE_DEFAULT}/from_scratch",
-        (
-            Stage("compare", ("HalfCheetah",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
-            Stage("compare", ("HalfCheetah",), ("ShortLeg",), (1,), 300_000, ("pcpo_rate",)),
-            Stage("compare", ("Walker2d",), ("LongLeg",), (1, 2), 300_000, ("pcpo_rate",)),
-            Stage("compare", ("Walker2d",), ("ShortLeg",), (0, 1, 2), 300_000, ("pcpo_rate",)),
-        ),
+        _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
         overrides=("pcpo:cost_confidence_sigmas=1",),
     ),
@@ -447,11 +457,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with cost_confidence_sigmas=1 on 5 pcpo_rate cells of cost_measure_every_violation "
         "(3 of its misses, 2 kept), 150k steps",
         f"{_UPDATE_DEFAULT}/cost_measure",
-        (
-            Stage("measure", ("Hopper",), ("LongLeg",), (0, 1), 150_000, ("pcpo_rate",)),
-            Stage("measure", ("Hopper",), ("ShortLeg",), (0, 2), 150_000, ("pcpo_rate",)),
-            Stage("measure", ("Walker2d",), ("LongLeg",), (0,), 150_000, ("pcpo_rate",)),
-        ),
+        _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=1",),
     ),
     StudyPlan(
@@ -459,9 +465,34 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch on HopperLongLeg with cost_confidence_sigmas=1, seeds 1 (a miss) and 2 (kept) of "
         "robustness_cross_fit's pcpo_rate_every_violation, 250k steps",
         f"{_UPDATE_DEFAULT}/robustness",
-        (Stage("robust", ("Hopper",), ("LongLeg",), (1, 2), 250_000, ("pcpo_rate",)),),
+        _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:cost_confidence_sigmas=1",),
+    ),
+    # A cost gradient that a rollout resolves: the default update (with its margin) on 8,192 samples per update in
+    # place of 2,048, on the same 15 cells and budgets as the margin screen.
+    StudyPlan(
+        "samples_screen_from_scratch",
+        "PCPO rate from scratch with 8,192 samples per update (n_steps=8192), on the margin screen's 8 cells",
+        f"{_UPDATE_DEFAULT}/n_steps_8192/from_scratch",
+        _SCREEN_FROM_SCRATCH,
+        eval_freq=25_000,
+        overrides=("pcpo:n_steps=8192",),
+    ),
+    StudyPlan(
+        "samples_screen_cost_measure",
+        "PCPO rate from scratch with n_steps=8192 on the margin screen's 5 cost-measure cells, 150k steps",
+        f"{_UPDATE_DEFAULT}/n_steps_8192/cost_measure",
+        _SCREEN_COST_MEASURE,
+        overrides=("pcpo:n_steps=8192",),
+    ),
+    StudyPlan(
+        "samples_screen_robustness",
+        "PCPO rate from scratch on HopperLongLeg with n_steps=8192, seeds 1 and 2 (the margin screen's), 250k steps",
+        f"{_UPDATE_DEFAULT}/n_steps_8192/robustness",
+        _SCREEN_ROBUSTNESS,
+        eval_episodes=10,
+        overrides=("pcpo:n_steps=8192",),
     ),
     StudyPlan(
         "enforcement_tally",
