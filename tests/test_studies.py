@@ -51,6 +51,9 @@ def test_a_stage_refuses_a_retired_or_foreign_arm_and_a_study_without_stages_has
 def test_every_study_has_its_committed_output_folder_snapshot_and_reports():
     for plan in STUDY_PLANS.values():
         output = REPO / plan.output
+        if not plan.committed:  # not run yet: nothing of it is committed until its cells are
+            assert not (REPO / plan.snapshot_dir()).exists(), f"{plan.name}: mark the study committed=True"
+            continue
         assert output.is_dir(), plan.name
         if plan.stages:
             assert (REPO / plan.snapshot_dir() / "manifest.json").is_file(), plan.name

@@ -6,6 +6,9 @@ arm (:func:`sb3_grcpo.experiments.models.build_model`), so adding an arm is one 
 
 Each arm names its cost measure, so a cell means the same thing whatever the package default is: the arms
 without ``_rate`` in their name keep the paper's episode measure.
+
+A study trains on one kind of task (:attr:`Study.task`, :data:`~sb3_grcpo.experiments.config.TASKS`): the transfer's
+target bodies, or Safety-Gymnasium's velocity tasks, whose arms all start from scratch (there is no source there).
 """
 
 from __future__ import annotations
@@ -15,13 +18,18 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+from sb3_grcpo.experiments.config import TASK_TARGETS, TASKS
+
 #: Where an arm's policy starts: a fresh network, the PPO source's weights, or a fresh network with the
 #: source as the reference policy pi_ref of Phase 1 (GRPCPO's "w/o reference normalisation" ablation).
 STARTS: tuple[str, ...] = ("scratch", "source", "reference_only")
 #: The algorithms an arm can train (the classes of :func:`sb3_grcpo.hyperparams.algo_class`).
-ARM_ALGOS: tuple[str, ...] = ("ppo", "trpo", "pcpo", "grpcpo")
+ARM_ALGOS: tuple[str, ...] = ("ppo", "trpo", "pcpo", "grpcpo", "ppolag")
 #: The hyperparameter files an arm's settings come from (``hyperparams/{settings}.yml``).
-SETTINGS_FILES: tuple[str, ...] = ("ppo", "pcpo", "grpcpo")
+SETTINGS_FILES: tuple[str, ...] = ("ppo", "pcpo", "grpcpo", "ppolag")
+#: The algorithms whose arms hold a constraint of their own settings (an absolute limit, in the arm's cost measure)
+#: or, for GRPCPO, a relative one.
+CONSTRAINED_ARM_ALGOS: tuple[str, ...] = ("pcpo", "grpcpo", "ppolag")
 
 
 def _frozen(mapping: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -34,8 +42,8 @@ class Arm:
 
     :param name: the arm's name, also the method folder of its cells (``train/{env}/{name}/seed{s}``)
     :param algo: the algorithm it trains: "ppo", "trpo" (sb3-contrib's, the unconstrained peer of PCPO),
-        "pcpo" or "grpcpo"
-    :param settings: the hyperparameter file its settings come from ("ppo", "pcpo" or "grpcpo"); keys the
+        "pcpo", "grpcpo" or "ppolag" (PPO with a PID-Lagrangian multiplier)
+    :param settings: the hyperparameter file its settings come from ("ppo", "pcpo", "grpcpo" or "ppolag"); keys the
         algorithm does not take are left out (PCPO from the source reads GRPCPO's file, TRPO reads PCPO's)
     :param switches: constructor arguments on top of the settings (the arm's own: its cost measure, an ablation)
     :param start: "scratch", "source" (the PPO source's weights) or "reference_only" (see :data:`STARTS`)
@@ -139,6 +147,16 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 retired_in="0.2.0",
             ),
             Arm(
+                "ppolag_rate",
+                "ppolag",
+                "ppolag",
+                RATE,
+                description=(
+                    "PPOLag from scratch (ppolag.yml: PPO with OmniSafe's CPPOPID multiplier), rate measure "
+                    "(cost_rate_limit = ppolag.yml's cost_limit / the env's horizon)"
+                ),
+            ),
+            Arm(
                 "grpcpo",
                 "grpcpo",
                 "grpcpo",
@@ -223,7 +241,9 @@ class Study:
         empty: all of :attr:`arms`)
     :param default_arms: what the command runs when no arm is named (empty: all of :attr:`arms`)
     :param descriptions: the study's line for an arm where it says more than :attr:`Arm.description`
-    :param default_variants: the target bodies it runs by default
+    :param default_variants: the targets it runs by default (target bodies, or the velocity task)
+    :param task: what it trains on (:data:`~sb3_grcpo.experiments.config.TASKS`): "transfer" (the leg variants, with
+        the PPO sources on the stock body) or "velocity" (Safety-Gymnasium's velocity tasks, every arm from scratch)
     """
 
     name: str
@@ -232,6 +252,7 @@ class Study:
     default_arms: tuple[str, ...] = ()
     descriptions: Mapping[str, str] = field(default_factory=dict)
     default_variants: tuple[str, ...] = ("ShortLeg", "LongLeg")
+    task: str = "transfer"
 
     def __post_init__(self) -> None:
         unknown = [a for a in (*self.arms, *self.default_arms, *self.own_arms, *self.descriptions) if a not in ARMS]
@@ -239,6 +260,14 @@ class Study:
             raise ValueError(f"Study {self.name!r} names unknown arms {unknown}: add them to ARMS.")
         if not set(self.default_arms) <= set(self.arms) or not set(self.own_arms) <= set(self.arms):
             raise ValueError(f"Study {self.name!r}: default_arms and own_arms must be among its arms.")
+        if self.task not in TASKS or not set(self.default_variants) <= set(TASK_TARGETS[self.task]):
+            raise ValueError(
+                f"Study {self.name!r}: task {self.task!r} with targets {list(self.default_variants)}; use a task of "
+                f"{list(TASKS)} with its targets ({dict(TASK_TARGETS)})."
+            )
+        from_source = [a for a in self.arms if ARMS[a].from_source]
+        if self.task != "transfer" and from_source:
+            raise ValueError(f"Study {self.name!r}: a {self.task} task has no source, so {from_source} cannot run on it.")
         object.__setattr__(self, "descriptions", _frozen(self.descriptions))
         object.__setattr__(self, "default_arms", self.default_arms or self.arms)
         object.__setattr__(self, "own_arms", self.own_arms or self.arms)
@@ -312,6 +341,13 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),
+            ),
+            # Safety-Gymnasium's velocity tasks: PCPO and PPOLag from scratch, each with its package settings.
+            Study(
+                "velocity",
+                arms=("pcpo_rate", "ppolag_rate"),
+                default_variants=("Velocity",),
+                task="velocity",
             ),
         )
     }

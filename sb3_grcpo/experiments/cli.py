@@ -8,13 +8,14 @@ Subcommands::
     sb3-grcpo ablate     # the three ablations + PCPO at the reference quantile + the chain form (Fig. 4)
     sb3-grcpo measure    # the cost measures: GRPCPO / PCPO from the source with each, PCPO from scratch with the rate
     sb3-grcpo robust     # PCPO across seeds beside the unconstrained TRPO (HopperLongLeg-v4)
+    sb3-grcpo velocity   # PCPO and PPOLag from scratch on Safety-Gymnasium's velocity tasks (HopperVelocity-v4)
     sb3-grcpo report     # tables (mean +- std over seeds), PNG curves, markdown beside the paper's numbers
     sb3-grcpo pipeline   # source -> zero-shot -> compare -> report at a small budget
     sb3-grcpo adopt      # start a results folder from another's sources (and zero-shot cells), not retrained
     sb3-grcpo study NAME # a study of benchmarks/results end to end: its stages, snapshot and reports (--list)
     sb3-grcpo export-source  # write a source that ships with the package as a zip of your own (sb3_grcpo.sources)
 
-The studies (compare, ablate, measure, robust) are lists of arms (:mod:`sb3_grcpo.experiments.arms`); ``sb3-grcpo
+The studies (compare, ablate, measure, robust, velocity) are lists of arms (:mod:`sb3_grcpo.experiments.arms`); ``sb3-grcpo
 study NAME`` runs a whole study of the results pages, whose stages are such commands
 (:mod:`sb3_grcpo.experiments.studies`). Every
 stage is a grid of cells (see :mod:`sb3_grcpo.experiments.cells`) run by ``--workers`` Optuna
@@ -37,12 +38,15 @@ from sb3_grcpo.envs.registration import SOURCE_VARIANT, env_id
 from sb3_grcpo.experiments.arms import ARMS, DEPENDENT_ARMS, PAPER_COMPARE_METHODS, STUDIES, Study
 from sb3_grcpo.experiments.cells import Cell, Experiment, is_finished, source_cell, source_dir, train_cell, zero_shot_cell
 from sb3_grcpo.experiments.config import (
+    TASK_ROBOTS,
+    TASK_TARGETS,
     VARIANTS,
     check_methods,
     check_robots,
     check_seeds,
     check_variants,
     parse_overrides,
+    task_env_id,
 )
 from sb3_grcpo.experiments.grid import run_grid, storage_spec
 from sb3_grcpo.experiments.manifest import MANIFEST_FILE, adopt_cells, check_manifest, read_manifest
@@ -65,13 +69,18 @@ def _common(
     eval_episodes: int = 10,
     final_eval_episodes: int = 50,
     results_dir: str = "runs/evaluation",
+    task: str = "transfer",
 ) -> None:
     parser.add_argument("--budget", type=int, default=budget, help=budget_help)
     parser.add_argument(
-        "--robots", nargs="+", default=["Hopper"], help="robots (Ant HalfCheetah Hopper Walker2d); default Hopper"
+        "--robots", nargs="+", default=["Hopper"], help=f"robots ({' '.join(TASK_ROBOTS[task])}); default Hopper"
     )
+    what = "target bodies" if task == "transfer" else "tasks"
     parser.add_argument(
-        "--variants", nargs="+", default=list(variants), help=f"target bodies (ShortLeg LongLeg); default {' '.join(variants)}"
+        "--variants",
+        nargs="+",
+        default=list(variants),
+        help=f"{what} ({' '.join(TASK_TARGETS[task])}); default {' '.join(variants)}",
     )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds; default 0 (the paper: 0 1 2 3 4)")
     parser.add_argument("--results-dir", default=results_dir, help=f"cells and manifest live here; default {results_dir}")
@@ -120,6 +129,7 @@ STUDY_HELP: dict[str, str] = {
     "ablate": "ablations on one variant (default HopperLongLeg-v4)",
     "measure": "the cost measures (episode cost vs cost per step) per variant and seed",
     "robust": "PCPO across seeds beside the unconstrained TRPO with the same settings (default HopperLongLeg-v4)",
+    "velocity": "PCPO and PPOLag from scratch on Safety-Gymnasium's velocity tasks, per robot and seed (HopperVelocity-v4)",
 }
 
 
@@ -150,7 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     for study in STUDIES.values():
         p = sub.add_parser(study.name, help=STUDY_HELP[study.name], description=_study_description(study))
         variants = " ".join(study.default_variants)
-        _common(p, 1_000_000, "steps per training cell; default 1000000 (the paper)", variants=study.default_variants)
+        _common(
+            p,
+            1_000_000,
+            "steps per training cell; default 1000000 (the paper)",
+            variants=study.default_variants,
+            task=study.task,
+        )
         p.add_argument(
             "--arms",
             *(["--methods"] if study.name == "compare" else []),
@@ -317,9 +333,10 @@ def cmd_zero_shot(args: argparse.Namespace, experiment: Experiment | None = None
     return cells
 
 
-def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list[str]) -> list[Cell]:
-    robots, variants, seeds = check_robots(args.robots), check_variants(args.variants), check_seeds(args.seeds)
-    envs = [env_id(robot, v) for robot in robots for v in variants]
+def _train_cells(args: argparse.Namespace, experiment: Experiment, methods: list[str], task: str = "transfer") -> list[Cell]:
+    robots, variants = check_robots(args.robots, task), check_variants(args.variants, task)
+    seeds = check_seeds(args.seeds)
+    envs = [task_env_id(robot, v) for robot in robots for v in variants]
     for env in envs:
         for method in methods:
             check_cell_budget(experiment, env, method)
@@ -345,7 +362,7 @@ def run_study(study: Study, args: argparse.Namespace, experiment: Experiment) ->
     needed = [DEPENDENT_ARMS[a] for a in arms if a in DEPENDENT_ARMS]
     first = list(dict.fromkeys([a for a in arms if a not in DEPENDENT_ARMS] + needed))
     second = [a for a in arms if a in DEPENDENT_ARMS]
-    cells = _train_cells(args, experiment, first + second)
+    cells = _train_cells(args, experiment, first + second, study.task)
     for seed, seed_cells in _by_seed(cells).items():
         _run_stage(f"{study.name}-seed{seed}", experiment, [c for c in seed_cells if c.method in first], args)
         dependent = [c for c in seed_cells if c.method in second]
@@ -400,6 +417,7 @@ def list_studies() -> str:
     for plan in STUDY_PLANS.values():
         manifest = read_manifest(plan.snapshot_dir()) if plan.stages else None
         made = f" [committed cells: sb3-grcpo {manifest.get('version')}]" if manifest else ""
+        made = made if plan.committed else " [not run yet: no committed cells]"
         where = plan.snapshot_dir() if plan.stages else Path(plan.output)
         lines.append(f"{plan.name}\n    {where}{made}\n    {plan.description}")
     return "\n".join(lines)

@@ -1,5 +1,11 @@
-"""The evaluation's vocabulary (robots, variants, seeds, env ids) and its hyperparameters; the arms are in
+"""The evaluation's vocabulary (robots, variants, tasks, seeds, env ids) and its hyperparameters; the arms are in
 :mod:`sb3_grcpo.experiments.arms`.
+
+A study trains on one kind of task (:data:`TASKS`): ``"transfer"``, the package's leg variants
+``{Robot}{ShortLeg|LongLeg}-v4`` with the tilt cost (the PPO sources on ``{Robot}Tilt-v4``), or ``"velocity"``,
+Safety-Gymnasium's velocity tasks on the stock bodies ``{Robot}Velocity-v4``, where every arm starts from scratch.
+Both kinds name their envs ``{Robot}{target}-v4`` (:func:`task_env_id`, :func:`split_env_id`): a target body, or
+:data:`VELOCITY_TARGET`.
 
 The method hyperparameters come from the package's RL Zoo files ``hyperparams/{ppo,pcpo,grpcpo}.yml``
 (the single source of truth, also used by ``python -m rl_zoo3.train``), read by the package's one loader
@@ -14,13 +20,30 @@ import ast
 from pathlib import Path
 from typing import Any
 
-from sb3_grcpo.envs.registration import MAX_EPISODE_STEPS, ROBOTS, SOURCE_VARIANT, parse_env_id
+from sb3_grcpo.envs.registration import (
+    MAX_EPISODE_STEPS,
+    ROBOTS,
+    SOURCE_VARIANT,
+    VELOCITY_TASK,
+    env_id,
+    parse_env_id,
+    velocity_env_id,
+)
+from sb3_grcpo.envs.velocity import VELOCITY_THRESHOLDS
 from sb3_grcpo.hyperparams import ALGOS, MethodSettings, algo_parameters, load_settings, safe_eval_kwargs
 
 #: Version of the MuJoCo envs the paper uses.
 ENV_VERSION = "v4"
 #: Target bodies of the transfer (the source trains on ``{Robot}Tilt``).
 VARIANTS: tuple[str, ...] = ("ShortLeg", "LongLeg")
+#: The target of a velocity task: ``{Robot}Velocity-v4``, Safety-Gymnasium's velocity cost on the stock body.
+VELOCITY_TARGET = VELOCITY_TASK
+#: The kinds of task a study trains on.
+TASKS: tuple[str, ...] = ("transfer", "velocity")
+#: The robots of each kind of task (the velocity tasks: every robot with a velocity threshold).
+TASK_ROBOTS: dict[str, tuple[str, ...]] = {"transfer": ROBOTS, "velocity": tuple(sorted(VELOCITY_THRESHOLDS))}
+#: The targets of each kind of task (``--variants``): the transfer's target bodies, or the velocity task.
+TASK_TARGETS: dict[str, tuple[str, ...]] = {"transfer": VARIANTS, "velocity": (VELOCITY_TARGET,)}
 
 
 def _check_choices(values: list[str], allowed: tuple[str, ...] | list[str], what: str, give: str, hint: str = "") -> list[str]:
@@ -33,15 +56,36 @@ def _check_choices(values: list[str], allowed: tuple[str, ...] | list[str], what
     return list(dict.fromkeys(values))
 
 
-def check_robots(robots: list[str]) -> list[str]:
-    """:raises ValueError: on an unknown robot, naming the allowed ones."""
-    return _check_choices(robots, ROBOTS, "robot", "pass --robots with", " (spelled as in the Gymnasium ids)")
+def _check_task(task: str) -> str:
+    """:raises ValueError: on an unknown kind of task."""
+    if task not in TASKS:
+        raise ValueError(f"Unknown task {task!r}: use one of {list(TASKS)}.")
+    return task
 
 
-def check_variants(variants: list[str]) -> list[str]:
-    """:raises ValueError: on an unknown target variant."""
-    hint = f" (the source trains on '{SOURCE_VARIANT}', the stock body)"
-    return _check_choices(variants, VARIANTS, "variant", "pass --variants with", hint)
+def check_robots(robots: list[str], task: str = "transfer") -> list[str]:
+    """:param task: the kind of task (:data:`TASKS`), whose robots are allowed
+    :raises ValueError: on an unknown robot, naming the allowed ones."""
+    allowed = TASK_ROBOTS[_check_task(task)]
+    return _check_choices(robots, allowed, "robot", "pass --robots with", " (spelled as in the Gymnasium ids)")
+
+
+def check_variants(variants: list[str], task: str = "transfer") -> list[str]:
+    """:param task: the kind of task (:data:`TASKS`), whose targets are allowed
+    :raises ValueError: on an unknown target variant (or a target of another kind of task)."""
+    if _check_task(task) == "velocity":
+        hint = " (a velocity task trains on the stock body: HopperVelocity-v4)"
+    else:
+        hint = f" (the source trains on '{SOURCE_VARIANT}', the stock body; the velocity tasks are `sb3-grcpo velocity`'s)"
+    return _check_choices(variants, TASK_TARGETS[task], "variant", "pass --variants with", hint)
+
+
+def task_env_id(robot: str, target: str) -> str:
+    """The evaluation's env id of a robot and a target: ``("Hopper", "LongLeg")`` -> ``"HopperLongLeg-v4"``,
+    ``("Hopper", "Velocity")`` -> ``"HopperVelocity-v4"`` (version :data:`ENV_VERSION`)."""
+    if target == VELOCITY_TARGET:
+        return velocity_env_id(robot, ENV_VERSION)
+    return env_id(robot, target, ENV_VERSION)
 
 
 def check_methods(methods: list[str], allowed: tuple[str, ...] | list[str], what: str = "method") -> list[str]:
@@ -57,10 +101,15 @@ def check_seeds(seeds: list[int]) -> list[int]:
 
 
 def split_env_id(env: str) -> tuple[str, str]:
-    """``HopperLongLeg-v4`` -> ``("Hopper", "LongLeg")``: an env id of the evaluation (version :data:`ENV_VERSION`).
+    """``HopperLongLeg-v4`` -> ``("Hopper", "LongLeg")``, ``HopperVelocity-v4`` -> ``("Hopper", "Velocity")``: an env
+    id of the evaluation (version :data:`ENV_VERSION`), the inverse of :func:`task_env_id`.
 
-    :raises ValueError: when the id is not one of this package's variant ids of that version
+    :raises ValueError: when the id is not one of this package's variant or velocity ids of that version
     """
+    name, _, version = env.rpartition("-")
+    robot = name.removesuffix(VELOCITY_TARGET)
+    if robot != name and robot in VELOCITY_THRESHOLDS and version == ENV_VERSION:
+        return robot, VELOCITY_TARGET
     robot, variant, version = parse_env_id(env)
     if version != ENV_VERSION:
         raise ValueError(
@@ -74,7 +123,7 @@ def method_settings(
 ) -> MethodSettings:
     """The yml entry of ``algo`` for ``env`` as constructor kwargs, with the experiment's overrides.
 
-    :param algo: "ppo", "pcpo" or "grpcpo"
+    :param algo: "ppo", "pcpo", "grpcpo" or "ppolag"
     :param env: the env id
     :param overrides: per algorithm ``{key: value}`` applied on top of the yml entry
     :param hyperparams_dir: a folder of the user's own ``{algo}.yml`` files: where it holds this algorithm's file,
@@ -83,7 +132,7 @@ def method_settings(
     folder = None if hyperparams_dir is None else Path(hyperparams_dir)
     if folder is not None and not folder.is_dir():
         raise FileNotFoundError(
-            f"--hyperparams {folder} is not a folder: pass a folder holding ppo.yml, pcpo.yml or grpcpo.yml."
+            f"--hyperparams {folder} is not a folder: pass a folder holding ppo.yml, pcpo.yml, grpcpo.yml or ppolag.yml."
         )
     own = folder is not None and (folder / f"{algo}.yml").is_file()
     settings = load_settings(algo, env, folder if own else None)

@@ -74,7 +74,7 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         kwargs[limit_key] = limit
         info.update(cost_limit_from=train_cell(env, spec.limit_from, seed).id, **{limit_key: limit})
     model = algo_class(spec.algo)(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
-    if spec.algo == "pcpo" and spec.limit_from is None:  # the limit of the settings, in its measure's units
+    if spec.algo in ("pcpo", "ppolag") and spec.limit_from is None:  # the limit of the settings, in its measure's units
         if model.cost_measure == "rate":
             info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it
         else:

@@ -1,5 +1,6 @@
 """What a finished training cell records beyond its evaluations: the summary of its last training episodes
-and, for a GRPCPO cell, what Phase 1 measured and where the threshold ended."""
+and, for a GRPCPO cell, what Phase 1 measured and where the threshold ended; for a PPOLag cell, where its
+multiplier ended."""
 
 from __future__ import annotations
 
@@ -68,3 +69,9 @@ def grpcpo_info(model: Any) -> dict[str, Any]:
     if info["reference_costs"]:
         info["reference_empirical_median"] = float(np.median(info["reference_costs"]))
     return info
+
+
+def ppolag_info(model: Any) -> dict[str, float]:
+    """A trained PPOLag's multiplier after its last update: lambda and its PID terms (``K_p P``, I, ``K_d D``)."""
+    terms = {f"pid_{name}": float(value) for name, value in model.multiplier.terms().items()}
+    return {"lagrange_multiplier": float(model.multiplier.multiplier), **terms}

@@ -34,7 +34,7 @@ from sb3_grcpo.experiments.cells import (
 from sb3_grcpo.experiments.files import EVAL_FILE, TRAIN_EPISODES_FILE, write_csv, write_json
 from sb3_grcpo.experiments.models import build_model
 from sb3_grcpo.experiments.recording import EVAL_COLUMNS, TRAIN_COLUMNS, TrainingEpisodeRecorder, periodic_evaluation
-from sb3_grcpo.experiments.results import grpcpo_info, summarize_training
+from sb3_grcpo.experiments.results import grpcpo_info, ppolag_info, summarize_training
 
 #: Seconds between checks while another process holds a cell.
 LOCK_POLL_SECONDS = 5.0
@@ -96,6 +96,8 @@ def run_training_cell(experiment: Experiment, cell: Cell) -> None:
     }
     if arm(method).algo == "grpcpo":
         result["grpcpo"] = grpcpo_info(model)
+    elif arm(method).algo == "ppolag":
+        result["ppolag"] = ppolag_info(model)
     write_json(folder / RESULT_FILE, result)
 
 

@@ -44,9 +44,10 @@ class Stage:
     [--arms ...]``, with the study's protocol and results folder.
 
     :param command: "source", "zero-shot", or an arm list of :data:`~sb3_grcpo.experiments.arms.STUDIES`
-        ("compare", "ablate", "measure", "robust")
+        ("compare", "ablate", "measure", "robust", "velocity")
     :param robots: the robots
-    :param variants: the target bodies (zero-shot and training stages)
+    :param variants: the targets (zero-shot and training stages): target bodies, or "Velocity" for the velocity
+        stage
     :param seeds: the seeds (source and training stages; ``sb3-grcpo study --seeds`` replaces a training stage's)
     :param budget: steps per cell (source and training stages)
     :param arms: the arms a training stage runs, each runnable (not retired); empty: the command's default arms
@@ -62,9 +63,10 @@ class Stage:
     def __post_init__(self) -> None:
         if self.command not in STAGE_COMMANDS:
             raise ValueError(f"Stage {self.command!r}: not a runner command, use one of {list(STAGE_COMMANDS)}.")
-        check_robots(list(self.robots))
+        task = STUDIES[self.command].task if self.command in STUDIES else "transfer"
+        check_robots(list(self.robots), task)
         if self.command != "source":
-            check_variants(list(self.variants))
+            check_variants(list(self.variants), task)
         elif self.variants:
             raise ValueError("A source stage trains on the stock body: it takes no variants.")
         if self.command == "zero-shot":
@@ -74,7 +76,7 @@ class Stage:
         if self.budget is None or self.budget < 1 or not self.seeds:
             raise ValueError(f"Stage {self.command!r}: give a positive budget and at least one seed.")
         if self.arms and not self.trains:
-            raise ValueError("Only a training stage (compare, ablate, measure, robust) takes arms.")
+            raise ValueError(f"Only a training stage ({', '.join(STUDIES)}) takes arms.")
         for name in self.arms:
             if name not in STUDIES[self.command].arms:
                 raise ValueError(f"Stage {self.command!r}: {name!r} is none of its arms {list(STUDIES[self.command].arms)}.")
@@ -175,6 +177,8 @@ class StudyPlan:
     :param cells: its snapshot, relative to :attr:`output`
     :param reports: the runner's reports of the snapshot
     :param extras: the reports written after them
+    :param committed: whether its snapshot and reports are committed under :attr:`output`; False for a study whose
+        cells have not been run yet (its results page says so, and how its tables will be made)
     """
 
     name: str
@@ -190,6 +194,7 @@ class StudyPlan:
     cells: str = "cells"
     reports: tuple[Report, ...] = (Report(),)
     extras: tuple[Extra, ...] = ()
+    committed: bool = True
 
     def __post_init__(self) -> None:
         if not self.results_dir:
@@ -493,6 +498,18 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:n_steps=8192",),
+    ),
+    # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
+    # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
+    StudyPlan(
+        "velocity_benchmark",
+        "Safety-Gymnasium's velocity tasks: PCPO (rate measure) and PPOLag from scratch with their package settings on "
+        "Hopper, Walker2d, HalfCheetah and Ant, 1M steps per cell, 3 seeds, beside OmniSafe's on-policy benchmark",
+        "benchmarks/results/velocity",
+        (Stage("velocity", ("Hopper", "Walker2d", "HalfCheetah", "Ant"), ("Velocity",), (0, 1, 2), 1_000_000),),
+        eval_freq=50_000,
+        reports=(Report("."),),
+        committed=False,
     ),
     StudyPlan(
         "enforcement_tally",

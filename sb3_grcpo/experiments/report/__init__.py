@@ -12,6 +12,9 @@ Written to ``out`` by :func:`write_report`:
 - ``claims.csv``: one row per paper number, with ours, the spread, seeds, budget and a verdict (:mod:`.claims`);
 - ``report.md``: all of it beside the paper's numbers, with the claims checked (:mod:`.claims`, the
   numbers in ``paper_figures.yml``).
+- for cells of Safety-Gymnasium's velocity tasks (``{Robot}Velocity-v4``), ``velocity_cells.csv|md``,
+  ``velocity_table.csv|md`` (beside OmniSafe's benchmark) and ``velocity_curves.png`` (:mod:`.velocity`); a
+  report of velocity cells alone is made of those.
 
 Every episode cost comes with its cost rate (the mean over episodes of cost / length), episode length and
 per-step violation share, for the deterministic

@@ -112,8 +112,13 @@ def plot_grid(
     trains: pd.DataFrame,
     bin_width: int,
     title: str,
+    limits: dict[str, tuple[float, ...]] | None = None,
 ) -> None:
-    """Write a PNG: rows = ``panels``, columns = ``envs``, one line per method (mean over seeds, shaded ± std)."""
+    """Write a PNG: rows = ``panels``, columns = ``envs``, one line per method (mean over seeds, shaded ± std).
+
+    :param limits: panel column -> the limits drawn in its panels as dashed horizontal lines (a cost limit);
+        None: none
+    """
     import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -132,6 +137,8 @@ def plot_grid(
                     continue
                 x, mean, std = curve["timesteps"].to_numpy(), curve["mean"].to_numpy(), curve["std"].to_numpy()
                 draw_curve(ax, x, mean, label=method, std=std, color=colors[i % len(colors)])
+            for value in (limits or {}).get(column, ()):
+                ax.axhline(value, color="black", ls="--", lw=0.9, label=f"limit {value:g}")
             if row == 0:
                 ax.set_title(env, fontsize=10)
             if col == 0:

@@ -24,6 +24,8 @@ __all__ = ["TERMINAL_WIDTH", "terminal_summary"]
 TERMINAL_WIDTH = 100
 #: The file stem of the comparison table the summary reads (written by the report).
 COMPARE_TABLE = "compare_table"
+#: The file stem of the velocity tasks' table (written by the report where velocity cells finished).
+VELOCITY_TABLE = "velocity_table"
 #: The claim the summary checks per GRPCPO row.
 CLAIM = "GRPCPO above PPO and PCPO on reward at a cost within its limit"
 #: Units of a limit per cost measure.
@@ -169,7 +171,8 @@ def terminal_summary(report: Path) -> str:
     constrains (PCPO's cost limit, GRPCPO's final d_t; ``/step``: a cost rate, ``/ep``: an episode cost),
     whether that cost is within it, and the episode length; then whether GRPCPO is above PPO and PCPO on
     reward at a cost within its limit, per GRPCPO row, saying what does not hold; last, the paths of the
-    report and of the full table. Every line but the paths fits :data:`TERMINAL_WIDTH` columns.
+    report and of the full table. Every line but the paths fits :data:`TERMINAL_WIDTH` columns. A report without a
+    comparison but with the velocity tasks' table names that table instead.
 
     :param report: the report's ``report.md`` (:func:`~sb3_grcpo.experiments.report.write_report`'s return)
     :return: the summary (lines joined by newlines)
@@ -184,6 +187,8 @@ def terminal_summary(report: Path) -> str:
             "limit: what the method constrains (/step: cost rate, /ep: episode cost); GRPCPO's: its final d_t",
             *_verdict_lines(table),
         ]
+    elif (report.parent / f"{VELOCITY_TABLE}.md").is_file():
+        lines = [f"Velocity tasks, per robot and algorithm beside OmniSafe: {report.parent / VELOCITY_TABLE}.md"]
     else:
         lines = ["No comparison cell has finished: nothing to summarise (`sb3-grcpo compare` trains them)."]
     lines.append(f"Report: {report}")

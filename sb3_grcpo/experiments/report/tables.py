@@ -119,6 +119,8 @@ def cells_frame(results: list[dict[str, Any]]) -> pd.DataFrame:
             row["reference_quantile"] = grpcpo.get("reference_quantile_at_delta_target", math.nan)
             row["delta_final"] = grpcpo.get("delta_final", math.nan)
             row["cost_limit_final"] = grpcpo.get("cost_limit_final", math.nan)
+            if "ppolag" in r:  # PPOLag's multiplier after its last update
+                row["lagrange_multiplier"] = r["ppolag"].get("lagrange_multiplier", math.nan)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -294,16 +296,16 @@ def limit_table(cells: pd.DataFrame) -> pd.DataFrame:
     """Every constrained training cell with a stochastic final evaluation: its cost in the units of its own
     constraint (the mean episode cost, or the pooled cost rate: the episodes' costs over their steps, with the
     ratio estimator's standard error; the mean of the per-episode rates beside it) against its own final limit
-    (PCPO's ``cost_limit`` / ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it within one
-    standard error of the evaluation episodes (the stochastic policy's: the one the constraint is on)."""
-    from sb3_grcpo.experiments.arms import ARMS
+    (PCPO's and PPOLag's ``cost_limit`` / ``cost_rate_limit``; GRPCPO's last d_t), and whether it ends at or below it
+    within one standard error of the evaluation episodes (the stochastic policy's: the one the constraint is on)."""
+    from sb3_grcpo.experiments.arms import ARMS, CONSTRAINED_ARM_ALGOS
 
     if cells.empty or "stoch_cost" not in cells:
         return pd.DataFrame()
     rows = []
     for record in cells[(cells["kind"] == "train") & cells["stoch_cost"].notna()].to_dict("records"):
         spec = ARMS.get(record["method"])
-        if spec is None or spec.algo not in ("pcpo", "grpcpo"):
+        if spec is None or spec.algo not in CONSTRAINED_ARM_ALGOS:
             continue
         measure = str(spec.switches.get("cost_measure", "rate"))
         if spec.algo == "grpcpo":

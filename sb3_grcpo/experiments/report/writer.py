@@ -10,7 +10,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, COST_MEASURE_ARMS, ROBUSTNESS_ARMS
-from sb3_grcpo.experiments.cells import robot_of
+from sb3_grcpo.experiments.config import VELOCITY_TARGET, split_env_id
 from sb3_grcpo.experiments.files import write_atomic, write_csv
 from sb3_grcpo.experiments.manifest import read_manifest
 from sb3_grcpo.experiments.report.activity import diagnosis_table, miss_reason, results_activity
@@ -39,6 +39,7 @@ from sb3_grcpo.experiments.report.tables import (
     write_table,
     zero_shot_table,
 )
+from sb3_grcpo.experiments.report.velocity import describe_arms, write_velocity_report
 from sb3_grcpo.experiments.results import LAST_TRAIN_EPISODES
 
 
@@ -54,6 +55,19 @@ def _settings_section(manifest: dict[str, Any]) -> str:
         "are the final deterministic evaluation. Mean ± std over the seeds that finished (population std; no ± with one "
         "seed). Cost = tilted steps per episode; `cost rate` = mean over episodes of cost / length; `step violation "
         "rate` = sum of costs / sum of lengths; `violation rate` = share of episodes with any violation.\n"
+    )
+
+
+def _velocity_settings_section(manifest: dict[str, Any]) -> str:
+    """The settings of a results folder of velocity tasks, from its manifest."""
+    return (
+        f"Settings (manifest): package {manifest.get('package')} {manifest.get('version')}, Safety-Gymnasium's velocity "
+        f"cost (version-1 thresholds) on the stock MuJoCo {manifest.get('env_version')} bodies; budgets "
+        f"{manifest.get('budgets', {})} steps per cell; every arm from scratch with its hyperparameter file's settings; "
+        f"periodic deterministic evaluation every {manifest.get('eval_freq')} steps with {manifest.get('eval_episodes')} "
+        f"episodes; final evaluation {manifest.get('final_eval_episodes')} deterministic and as many stochastic episodes; "
+        f"overrides {manifest.get('overrides') or 'none'}. Cost = steps above the robot's velocity threshold per "
+        "episode.\n"
     )
 
 
@@ -129,9 +143,17 @@ def _limit_section(out: Path, table: pd.DataFrame) -> list[str]:
     ]
 
 
+def _robot_key(env: str) -> str:
+    """Whose cells a result is, for :func:`robot_results`: its robot (``Hopper``) on the transfer's bodies, its
+    robot and task (``HopperVelocity``) on a velocity task."""
+    robot, target = split_env_id(env)
+    return f"{robot}{target}" if target == VELOCITY_TARGET else robot
+
+
 def robot_results(roots: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
     """The finished cells of several results folders, each robot's from one folder: the last of ``roots``
-    that holds a cell of it (so a folder with a newer source replaces an older folder's robot whole).
+    that holds a cell of it (so a folder with a newer source replaces an older folder's robot whole). A robot's
+    velocity-task cells count apart from its transfer cells (as ``{Robot}Velocity``).
 
     :return: the results, and robot -> the folder its cells come from
     """
@@ -142,9 +164,28 @@ def robot_results(roots: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str
     owner: dict[str, Path] = {}
     for root, results in by_root:
         for result in results:
-            owner[robot_of(result["env"])] = root
-    kept = [result for root, results in by_root for result in results if owner[robot_of(result["env"])] == root]
+            owner[_robot_key(result["env"])] = root
+    kept = [result for root, results in by_root for result in results if owner[_robot_key(result["env"])] == root]
     return kept, owner
+
+
+def _write_velocity_only(
+    out: Path, manifests: dict[Path, dict[str, Any]], owner: dict[str, Path], velocity_sections: list[str]
+) -> Path:
+    """``report.md`` of results that hold velocity-task cells alone: the settings, the arms and the velocity
+    sections (:func:`~sb3_grcpo.experiments.report.velocity.write_velocity_report`).
+
+    :return: its path
+    """
+    sections = ["# sb3-grcpo velocity benchmark report\n"]
+    for folder, settings in manifests.items():
+        keys = sorted(key for key, r in owner.items() if r == folder)
+        prefix = f"`{folder}` ({', '.join(keys)}): " if len(manifests) > 1 else ""
+        sections.append(prefix + _velocity_settings_section(settings))
+    sections += ["The arms:\n", describe_arms(), *velocity_sections]
+    path = out / "report.md"
+    write_atomic(path, "\n".join(sections))
+    return path
 
 
 def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = None) -> Path:
@@ -152,6 +193,9 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
 
     :param root: a results folder, or several: each robot's cells then come from the last folder holding
         one of its cells (:func:`robot_results`), and the settings of each folder are listed
+    The velocity tasks' cells get their own tables and figure (:func:`.velocity.write_velocity_report`), and the
+    transfer's tables are made of the other cells; a report of velocity cells alone is only those.
+
     :param clips: ``"mp4"`` or ``"gif"``: a clip per body as well (:mod:`.clips`, one results folder only);
         None: none
     :return: the path of ``report.md``
@@ -177,6 +221,15 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
         write_csv(out / "curves_eval.csv", evals)
     if not trains.empty:
         write_csv(out / "curves_train.csv", trains)
+    bin_width = min(int(m.get("eval_freq", 10_000)) for m in manifests.values())
+    velocity_sections: list[str] = []
+    is_velocity = cells["variant"] == VELOCITY_TARGET
+    if is_velocity.any():  # the velocity tasks' tables and figure; the transfer's below, on its own cells
+        episodes = " or ".join(str(n) for n in sorted({m.get("final_eval_episodes") for m in manifests.values()}, key=str))
+        velocity_sections = write_velocity_report(out, cells, evals, trains, bin_width, episodes)
+        if is_velocity.all():
+            return _write_velocity_only(out, manifests, owner, velocity_sections)
+        cells = cells[~is_velocity].reset_index(drop=True)
 
     zero = zero_shot_table(cells, paper.table_i)
     compare = training_table(cells, list(COMPARE_METHODS))
@@ -279,8 +332,8 @@ def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = Non
     limits = limit_table(cells)
     if not limits.empty:
         sections += _limit_section(out, with_miss_reasons(limits, results_activity(results)))
+    sections += velocity_sections
 
-    bin_width = min(int(m.get("eval_freq", 10_000)) for m in manifests.values())
     figures = write_figures(out, cells, evals, trains, ablation_runs, bin_width, robustness_runs)
     if figures:
         sections.append("## Learning curves\n")
