@@ -191,11 +191,11 @@ def _write_velocity_only(
 def write_report(root: Path | Sequence[Path], out: Path, clips: str | None = None) -> Path:
     """Build every table, figure and the markdown report of the finished cells in ``root``.
 
-    :param root: a results folder, or several: each robot's cells then come from the last folder holding
-        one of its cells (:func:`robot_results`), and the settings of each folder are listed
     The velocity tasks' cells get their own tables and figure (:func:`.velocity.write_velocity_report`), and the
     transfer's tables are made of the other cells; a report of velocity cells alone is only those.
 
+    :param root: a results folder, or several: each robot's cells then come from the last folder holding
+        one of its cells (:func:`robot_results`), and the settings of each folder are listed
     :param clips: ``"mp4"`` or ``"gif"``: a clip per body as well (:mod:`.clips`, one results folder only);
         None: none
     :return: the path of ``report.md``
