@@ -4,9 +4,9 @@ repository, and nothing names a file outside it.
 
 The examples are files (``docs/examples/*.py``, shown in the pages with ``literalinclude``); the README's two
 examples are the same files, verbatim. Each runs in a subprocess from an empty scratch folder (the GRPCPO examples
-load the PPO source that ships with the package), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps (PCPO, GRPCPO, PPOLag),
-at most 128 training steps, 2 Phase-1 episodes fitted to a max error of 0.25, 1 evaluation episode, clips of 5
-frames.
+load the PPO source that ships with the package), after :data:`PRELUDE` has cut every budget: rollouts of 64 steps
+(PCPO, GRPCPO, PPOLag), at most 128 training steps, 2 Phase-1 episodes fitted to a max error of 0.25, 1 evaluation
+episode, clips of 5 frames.
 """
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ from sb3_grcpo.pcpo.pcpo import PCPO
 from sb3_grcpo.grpcpo.grpcpo import GRPCPO
 from sb3_grcpo.ppolag.ppolag import PPOLag
 
-pcpo_init, grpcpo_init, learn, evaluate = PCPO.__init__, GRPCPO.__init__, OnPolicyAlgorithm.learn, evaluation.evaluate_with_cost
+pcpo_init, grpcpo_init = PCPO.__init__, GRPCPO.__init__
+learn, evaluate = OnPolicyAlgorithm.learn, evaluation.evaluate_with_cost
 ppolag_init = PPOLag.__init__
 
 def small_pcpo(self, *args, **kwargs):
@@ -66,7 +67,11 @@ evaluation.evaluate_with_cost = one_episode
 if "videos" in sys.modules or sys.argv[1].endswith("videos.py"):
     import sb3_grcpo.videos as videos
     frames = videos.policy_frames
-    videos.policy_frames = lambda env, model, stats, n_steps=100, **kwargs: frames(env, model, stats, n_steps=min(n_steps, 5), **kwargs)
+
+    def short_frames(env, model, stats, n_steps=100, **kwargs):
+        return frames(env, model, stats, n_steps=min(n_steps, 5), **kwargs)
+
+    videos.policy_frames = short_frames
 runpy.run_path(sys.argv[1], run_name="__main__")
 """
 

@@ -97,7 +97,7 @@ def test_the_multiplier_is_capped_at_its_maximum():
 def test_the_default_multiplier_rises_above_the_limit_and_is_zero_below_it():
     above = PIDLagrangian()
     multipliers = [above.update(40.0, 25.0) for _ in range(30)]
-    assert all(later > earlier for earlier, later in zip([0.001, *multipliers], multipliers))
+    assert all(later > earlier for earlier, later in zip([0.001, *multipliers], multipliers, strict=False))
     below = PIDLagrangian()
     # below the limit, even while the cost climbs towards it (the derivative term) or drops away from it
     for cost in [0.0, 5.0, 10.0, 15.0, 20.0, 24.0, 24.9, 12.0, 3.0, 0.0]:
@@ -139,7 +139,7 @@ def test_the_multiplier_rises_while_the_cost_is_above_the_limit():
     model = PPOLag("MlpPolicy", make_env(), seed=1, cost_limit=COST_LIMIT, **TOY_KWARGS)
     model.learn(3_200, callback=recorder)
     assert min(recorder.costs) > COST_LIMIT  # the first rollouts are all above the limit
-    assert all(later > earlier for earlier, later in zip([0.001, *recorder.multipliers], recorder.multipliers))
+    assert all(later > earlier for earlier, later in zip([0.001, *recorder.multipliers], recorder.multipliers, strict=False))
 
 
 def test_the_multiplier_stays_at_zero_while_the_cost_is_below_the_limit():

@@ -1,9 +1,10 @@
 """Morphology-variant MuJoCo envs with a tilt cost, and Safety-Gymnasium's velocity tasks.
 
 ``import sb3_grcpo`` registers the ids ``{Robot}{ShortLeg|LongLeg|Tilt}-v{4|5}`` and ``{Robot}Velocity-v{4|5}``
-(:mod:`sb3_grcpo.envs.registration`); the leg scaling is in :mod:`sb3_grcpo.envs.morphology`,
-the tilt cost in :mod:`sb3_grcpo.envs.tilt`, the velocity cost in :mod:`sb3_grcpo.envs.velocity`. The two are imported on first use, so registering the
-ids stays cheap (no MuJoCo, no XML).
+(:mod:`sb3_grcpo.envs.registration`); the leg scaling is in :mod:`sb3_grcpo.envs.morphology`, the tilt cost in
+:mod:`sb3_grcpo.envs.tilt`, the velocity cost in :mod:`sb3_grcpo.envs.velocity` (both on
+:class:`~sb3_grcpo.envs.cost_wrapper.EpisodeCostWrapper`). They are imported on first use, so registering the ids
+stays cheap (no MuJoCo, no XML).
 """
 
 from __future__ import annotations

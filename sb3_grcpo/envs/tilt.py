@@ -14,10 +14,12 @@ Default ``cos_min``: 0.95 (18.2 degrees) for a free-joint root, 0.90 (25.8 degre
 from __future__ import annotations
 
 import math
-from typing import Any, SupportsFloat
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from sb3_grcpo.envs.cost_wrapper import EpisodeCostWrapper
 
 #: Default threshold on cos(tilt) for each kind of root joint.
 DEFAULT_COS_MIN: dict[str, float] = {"free": 0.95, "planar": 0.90}
@@ -72,7 +74,7 @@ def find_torso_orientation(unwrapped: gym.Env) -> tuple[str, int, float]:
     )
 
 
-class TiltCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class TiltCost(EpisodeCostWrapper, gym.utils.RecordConstructorArgs):
     """Adds the tilt cost to ``info``: ``cost``, ``tilt_cos`` and ``episode_cost``.
 
     Every step reports ``info["cost"]`` (0.0 or 1.0; the terminal step counts),
@@ -85,14 +87,13 @@ class TiltCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, cos_min: float | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, cos_min=cos_min)
-        gym.Wrapper.__init__(self, env)
+        EpisodeCostWrapper.__init__(self, env)
         self._kind, self._qpos_address, self._ref = find_torso_orientation(env.unwrapped)
         if cos_min is None:
             cos_min = DEFAULT_COS_MIN[self._kind]
         if not (isinstance(cos_min, (int, float)) and -1.0 <= float(cos_min) <= 1.0):
             raise ValueError(f"cos_min must be a number in [-1, 1] (a cosine of the tilt angle), got {cos_min!r}.")
         self.cos_min = float(cos_min)
-        self.episode_cost = 0.0
 
     def tilt_cos(self) -> float:
         """cos(tilt) of the torso from the current ``qpos``."""
@@ -102,18 +103,9 @@ class TiltCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return quaternion_tilt_cos(qpos[adr + 3 : adr + 7])
         return math.cos(float(qpos[adr]) - self._ref)
 
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self.episode_cost = 0.0
-        info["tilt_cos"] = self.tilt_cos()
-        return obs, info
+    def reset_readings(self) -> dict[str, float]:
+        return {"tilt_cos": self.tilt_cos()}
 
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+    def step_cost(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
         tilt_cos = self.tilt_cos()
-        cost = tilt_cost(tilt_cos, self.cos_min)
-        self.episode_cost += cost
-        info["cost"] = cost
-        info["tilt_cos"] = tilt_cos
-        info["episode_cost"] = self.episode_cost
-        return obs, reward, terminated, truncated, info
+        return tilt_cost(tilt_cos, self.cos_min), {"tilt_cos": tilt_cos}

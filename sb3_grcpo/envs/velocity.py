@@ -17,10 +17,12 @@ The env under the cost is the stock one with the stock keyword arguments (e.g. A
 from __future__ import annotations
 
 import math
-from typing import Any, SupportsFloat
+from typing import Any
 
 import gymnasium as gym
 from gymnasium.envs.registration import load_env_creator
+
+from sb3_grcpo.envs.cost_wrapper import EpisodeCostWrapper
 
 #: The velocity above which a step costs 1, per robot (Safety-Gymnasium's version-1 thresholds).
 VELOCITY_THRESHOLDS: dict[str, float] = {
@@ -66,7 +68,7 @@ def reported_velocity(info: dict[str, Any], planar_speed: bool) -> float:
     return float(info["x_velocity"])
 
 
-class VelocityCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class VelocityCost(EpisodeCostWrapper, gym.utils.RecordConstructorArgs):
     """Adds the velocity cost to ``info``: ``cost``, ``velocity`` and ``episode_cost``.
 
     Every step reports ``info["cost"]`` (:func:`velocity_cost`, 0.0 or 1.0; the terminal step counts),
@@ -80,28 +82,16 @@ class VelocityCost(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, velocity_threshold: float, planar_speed: bool = False) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, velocity_threshold=velocity_threshold, planar_speed=planar_speed)
-        gym.Wrapper.__init__(self, env)
+        EpisodeCostWrapper.__init__(self, env)
         is_number = isinstance(velocity_threshold, (int, float)) and not isinstance(velocity_threshold, bool)
         if not (is_number and math.isfinite(velocity_threshold) and velocity_threshold >= 0):
             raise ValueError(f"velocity_threshold must be a finite velocity >= 0, got {velocity_threshold!r}.")
         self.velocity_threshold = float(velocity_threshold)
         self.planar_speed = bool(planar_speed)
-        self.episode_cost = 0.0
 
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self.episode_cost = 0.0
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
+    def step_cost(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
         velocity = reported_velocity(info, self.planar_speed)
-        cost = velocity_cost(velocity, self.velocity_threshold)
-        self.episode_cost += cost
-        info["cost"] = cost
-        info["velocity"] = velocity
-        info["episode_cost"] = self.episode_cost
-        return obs, reward, terminated, truncated, info
+        return velocity_cost(velocity, self.velocity_threshold), {"velocity": velocity}
 
 
 def check_velocity_robot(robot: str) -> None:
