@@ -446,6 +446,28 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         eval_episodes=10,
         extras=(Extra("activity", "activity", (Snapshot("cross_fit"),)),),
     ),
+    StudyPlan(
+        "ant_zoo_default",
+        "The zoo-settings AntLongLeg cells with this version's default update, from part 2e's source: GRPCPO and PCPO "
+        "from the source at the reference quantile, each with both measures, then the ablations, 300k steps, 3 seeds",
+        f"{_EVALUATION}/ant_zoo_default",
+        (
+            Stage(
+                "measure",
+                ("Ant",),
+                ("LongLeg",),
+                (0, 1, 2),
+                300_000,
+                ("grpcpo_rate", "grpcpo", "pcpo_source_quantile_rate", "pcpo_source_quantile"),
+            ),
+            Stage("ablate", ("Ant",), ("LongLeg",), (0, 1, 2), 300_000),
+        ),
+        eval_freq=50_000,
+        overrides=ANT_ZOO_OVERRIDES,
+        sources_from="ant_zoo_settings",
+        extras=(Extra("activity", "activity", (Snapshot("in_sample", "ant_zoo_settings"), Snapshot("default"))),),
+        committed=False,
+    ),
     # The confidence margin (cost_confidence_sigmas=1) screened on the binding cells of the update with every violated
     # update projected: its ten misses and five of its kept cells, each study's own protocol.
     StudyPlan(
