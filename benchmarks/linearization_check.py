@@ -40,7 +40,7 @@ import sb3_grcpo  # noqa: F401  (registers the environments)
 from sb3_grcpo import GRPCPO, PCPO
 from sb3_grcpo.common.projection import solve_fisher_system, trpo_step_size
 from sb3_grcpo.evaluation import make_eval_env
-from sb3_grcpo.experiments.files import read_progress
+from sb3_grcpo.experiments.files import read_progress, save_figure
 from sb3_grcpo.experiments.report.activity import constraint_activity
 
 
@@ -145,7 +145,7 @@ def plot_predictions(pairs: pd.DataFrame, path: Path) -> None:
     ax.set_ylabel("predicted change of the measured cost\nby the reward step (per step)")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from sb3_grcpo.experiments.files import PROGRESS_FILE, read_progress
+from sb3_grcpo.experiments.files import PROGRESS_FILE, read_progress, save_figure
 
 UPDATE_COLUMNS = {
     "time/total_timesteps": "timesteps",
@@ -91,7 +91,7 @@ def plot(runs: dict[str, tuple[pd.DataFrame, pd.DataFrame]], path: Path) -> None
         axis.set_yscale(scale)
     axes[0].legend(fontsize=8)
     figure.tight_layout()
-    figure.savefig(path, dpi=110)
+    save_figure(figure, path, dpi=110)
     plt.close(figure)
 
 

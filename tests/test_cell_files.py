@@ -113,3 +113,29 @@ def test_the_report_of_a_compressed_snapshot_is_that_of_the_plain_one(tmp_path):
         assert (tmp_path / "report_packed" / name).read_bytes() == (tmp_path / "report_plain" / name).read_bytes(), name
     assert len(pd.read_csv(tmp_path / "report_packed/curves_train.csv")) > 100  # the curves came from the .csv.gz files
     assert "no training log kept" not in (tmp_path / "report_packed/limit_table.md").read_text()  # progress.csv.gz read
+
+
+def test_a_figure_is_written_as_a_palette_png_that_keeps_its_look(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from PIL import Image
+
+    from sb3_grcpo.experiments.files import save_figure
+
+    figure, axis = plt.subplots(figsize=(4, 3))
+    steps = np.arange(100)
+    axis.plot(steps, np.sin(steps / 10), label="reward")
+    axis.fill_between(steps, np.sin(steps / 10) - 0.2, np.sin(steps / 10) + 0.2, alpha=0.2)
+    axis.legend()
+    full = tmp_path / "full.png"
+    figure.savefig(full, dpi=80)
+    save_figure(figure, tmp_path / "palette.png", dpi=80)
+    plt.close(figure)
+    original = np.asarray(Image.open(full).convert("RGB"), dtype=float)
+    palette = Image.open(tmp_path / "palette.png")
+    assert palette.mode == "P" and palette.size == Image.open(full).size
+    assert (tmp_path / "palette.png").stat().st_size < 0.6 * full.stat().st_size
+    assert np.abs(np.asarray(palette.convert("RGB"), dtype=float) - original).mean() < 2.0  # of 255

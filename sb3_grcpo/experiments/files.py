@@ -5,6 +5,7 @@ gzip-compressed as a committed snapshot stores them) and the compression a snaps
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import zlib
@@ -54,6 +55,33 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     return str(value)
+
+
+def palette_png(png: bytes) -> bytes:
+    """A PNG image re-encoded with a palette of at most 256 colours (Pillow's fast octree quantiser, then its
+    optimised encoder): a line plot's figure in about a quarter of the bytes, with its look kept.
+
+    :param png: the image, as a PNG file's bytes
+    :return: the palette PNG's bytes
+    """
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(png)).convert("RGBA")
+    out = io.BytesIO()
+    image.quantize(colors=256, method=Image.Quantize.FASTOCTREE).save(out, format="PNG", optimize=True)
+    return out.getvalue()
+
+
+def save_figure(figure: Any, path: str | Path, **savefig_kwargs: Any) -> None:
+    """Write a matplotlib figure as a palette PNG (:func:`palette_png`), through a temporary file and a rename.
+
+    :param figure: the figure
+    :param path: the PNG file
+    :param savefig_kwargs: passed to ``figure.savefig`` (e.g. ``dpi``, ``bbox_inches``)
+    """
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", **savefig_kwargs)
+    write_bytes_atomic(Path(path), palette_png(buffer.getvalue()))
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:

@@ -14,7 +14,7 @@ import pandas as pd
 
 from sb3_grcpo.common.costs import summarize_episodes
 from sb3_grcpo.experiments.arms import ABLATION_ARMS, COMPARE_METHODS, ROBUSTNESS_ARMS
-from sb3_grcpo.experiments.files import EVAL_FILE, TRAIN_EPISODES_FILE, read_cell_csv
+from sb3_grcpo.experiments.files import EVAL_FILE, TRAIN_EPISODES_FILE, read_cell_csv, save_figure
 from sb3_grcpo.plots import draw_curve
 
 #: A panel of a figure: (source, column, y label), source "eval" (the periodic deterministic
@@ -158,7 +158,7 @@ def plot_grid(
     fig.tight_layout()
     if handles:
         axes[0][0].legend(handles, labels, fontsize=7, loc="best")
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    save_figure(fig, path, dpi=110, bbox_inches="tight")
 
 
 def write_figures(
