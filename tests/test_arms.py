@@ -45,7 +45,7 @@ def experiment(tmp_path_factory):
 def test_every_registered_arm_builds_from_its_entry_and_runs_one_update(experiment, name):
     spec = ARMS[name]
     model, info = build_model(experiment, ENV, name, 0)
-    assert info["algo"] == spec.algo and type(model).__name__.lower() == spec.algo
+    assert info["algo"] == spec.algo and type(model) is spec.model_class  # the algorithm's class, or its candidate's
     for key, value in spec.switches.items():  # the arm's own switches reached the constructor
         assert info["hyperparams"][key] == value
         assert getattr(model, key, value) == value

@@ -14,7 +14,7 @@ from sb3_grcpo.common.costs import DEFAULT_COST_MEASURE
 from sb3_grcpo.experiments.arms import Arm, arm
 from sb3_grcpo.experiments.cells import Experiment, is_finished, read_result, robot_of, source_dir, train_cell
 from sb3_grcpo.experiments.config import MethodSettings, check_budget, method_settings
-from sb3_grcpo.hyperparams import algo_class, algo_parameters
+from sb3_grcpo.hyperparams import algo_parameters
 
 #: The cost measure of a GRPCPO cell that was written before cells recorded it (then always the episode's).
 UNRECORDED_COST_MEASURE = "episode"
@@ -50,7 +50,7 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
             "version, with settings this one no longer has, so it is reported, not run. Run another of the study's arms."
         )
     settings = arm_settings(experiment, env, spec)
-    allowed = algo_parameters(spec.algo)
+    allowed = algo_parameters(spec.algo)  # the settings the algorithm takes; a candidate's own come in its switches
     kwargs: dict[str, Any] = {k: v for k, v in settings.kwargs.items() if k in allowed}
     kwargs.update(spec.switches)
     info: dict[str, Any] = {}
@@ -73,7 +73,7 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
         limit_key, limit = source_quantile_limit(experiment, env, spec.name, seed, measure)
         kwargs[limit_key] = limit
         info.update(cost_limit_from=train_cell(env, spec.limit_from, seed).id, **{limit_key: limit})
-    model = algo_class(spec.algo)(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
+    model = spec.model_class(settings.policy, venv, seed=seed, verbose=0, **checkpoint, **kwargs)
     if spec.algo in ("pcpo", "ppolag") and spec.limit_from is None:  # the limit of the settings, in its measure's units
         if model.cost_measure == "rate":
             info["cost_rate_limit"] = model.cost_rate_limit  # cost_limit / H unless the settings give it

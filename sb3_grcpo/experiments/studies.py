@@ -285,6 +285,12 @@ _SCREEN_COST_MEASURE: tuple[Stage, ...] = (
 )
 _SCREEN_ROBUSTNESS: tuple[Stage, ...] = (Stage("robust", ("Hopper",), ("LongLeg",), (1, 2), 250_000, ("pcpo_rate",)),)
 
+
+def _screen_stages(stages: tuple[Stage, ...], arm: str) -> tuple[Stage, ...]:
+    """The cells of ``stages`` trained by a candidate's arm (the runner's ``screen`` command)."""
+    return tuple(Stage("screen", s.robots, s.variants, s.seeds, s.budget, (arm,)) for s in stages)
+
+
 #: Every study, by name.
 STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
     StudyPlan(
@@ -520,6 +526,33 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:n_steps=8192",),
+    ),
+    # A cost gradient pooled over the last 4 rollouts with importance weights (the candidate PooledCostPCPO), the
+    # default update otherwise, on the same 15 cells and budgets as the margin screen.
+    StudyPlan(
+        "pooled_screen_from_scratch",
+        "PCPO rate from scratch with the cost gradient pooled over the last 4 rollouts (pcpo_rate_pooled_cost), on the "
+        "margin screen's 8 cells",
+        f"{_UPDATE_DEFAULT}/pooled_cost/from_scratch",
+        _screen_stages(_SCREEN_FROM_SCRATCH, "pcpo_rate_pooled_cost"),
+        eval_freq=25_000,
+        committed=False,
+    ),
+    StudyPlan(
+        "pooled_screen_cost_measure",
+        "PCPO rate from scratch with the pooled cost gradient on the margin screen's 5 cost-measure cells, 150k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/cost_measure",
+        _screen_stages(_SCREEN_COST_MEASURE, "pcpo_rate_pooled_cost"),
+        committed=False,
+    ),
+    StudyPlan(
+        "pooled_screen_robustness",
+        "PCPO rate from scratch on HopperLongLeg with the pooled cost gradient, seeds 1 and 2 (the margin screen's), "
+        "250k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/robustness",
+        _screen_stages(_SCREEN_ROBUSTNESS, "pcpo_rate_pooled_cost"),
+        eval_episodes=10,
+        committed=False,
     ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
