@@ -536,14 +536,12 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_cost/from_scratch",
         _screen_stages(_SCREEN_FROM_SCRATCH, "pcpo_rate_pooled_cost"),
         eval_freq=25_000,
-        committed=False,
     ),
     StudyPlan(
         "pooled_screen_cost_measure",
         "PCPO rate from scratch with the pooled cost gradient on the margin screen's 5 cost-measure cells, 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/cost_measure",
         _screen_stages(_SCREEN_COST_MEASURE, "pcpo_rate_pooled_cost"),
-        committed=False,
     ),
     StudyPlan(
         "pooled_screen_robustness",
@@ -552,7 +550,6 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_cost/robustness",
         _screen_stages(_SCREEN_ROBUSTNESS, "pcpo_rate_pooled_cost"),
         eval_episodes=10,
-        committed=False,
     ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
