@@ -270,6 +270,16 @@ _COST_MEASURE_STAGES = (
     Stage("measure", ("Walker2d",), ("LongLeg",), (0, 1, 2), 150_000),
 )
 
+#: The zoo-settings AntLongLeg cells from part 2e's source: GRPCPO and PCPO at the reference quantile, both measures.
+_ANT_LONGLEG_MEASURE = Stage(
+    "measure",
+    ("Ant",),
+    ("LongLeg",),
+    (0, 1, 2),
+    300_000,
+    ("grpcpo_rate", "grpcpo", "pcpo_source_quantile_rate", "pcpo_source_quantile"),
+)
+
 #: The 15 binding cells of the update screens (ten misses and five kept cells of the update that projects every
 #: violated update): PCPO rate from scratch, the cost-measure study's and the robustness study's.
 _SCREEN_FROM_SCRATCH: tuple[Stage, ...] = (
@@ -390,16 +400,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "The zoo-settings AntLongLeg cells rerun from part 2e's source: GRPCPO and PCPO from the source at the "
         "reference quantile, each with both measures, 300k steps, 3 seeds; the constraint's activity beside part 2e's",
         f"{_EVALUATION}/ant_zoo_cross_fit",
-        (
-            Stage(
-                "measure",
-                ("Ant",),
-                ("LongLeg",),
-                (0, 1, 2),
-                300_000,
-                ("grpcpo_rate", "grpcpo", "pcpo_source_quantile_rate", "pcpo_source_quantile"),
-            ),
-        ),
+        (_ANT_LONGLEG_MEASURE,),
         eval_freq=50_000,
         overrides=ANT_ZOO_OVERRIDES,
         sources_from="ant_zoo_settings",
@@ -458,14 +459,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "from the source at the reference quantile, each with both measures, then the ablations, 300k steps, 3 seeds",
         f"{_EVALUATION}/ant_zoo_default",
         (
-            Stage(
-                "measure",
-                ("Ant",),
-                ("LongLeg",),
-                (0, 1, 2),
-                300_000,
-                ("grpcpo_rate", "grpcpo", "pcpo_source_quantile_rate", "pcpo_source_quantile"),
-            ),
+            _ANT_LONGLEG_MEASURE,
             Stage("ablate", ("Ant",), ("LongLeg",), (0, 1, 2), 300_000),
         ),
         eval_freq=50_000,
