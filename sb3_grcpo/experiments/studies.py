@@ -545,6 +545,25 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _screen_stages(_SCREEN_ROBUSTNESS, "pcpo_rate_pooled_cost"),
         eval_episodes=10,
     ),
+    # The pooled cost gradient on binding cells beyond the screen's (kept cells of the update that projects every
+    # violated update), toward all 25.
+    StudyPlan(
+        "pooled_rest_cost_measure",
+        "PCPO rate from scratch with the pooled cost gradient on 2 more cost-measure cells (HopperLongLeg seed 2, "
+        "HopperShortLeg seed 1), 150k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/rest_cost_measure",
+        (
+            Stage("screen", ("Hopper",), ("LongLeg",), (2,), 150_000, ("pcpo_rate_pooled_cost",)),
+            Stage("screen", ("Hopper",), ("ShortLeg",), (1,), 150_000, ("pcpo_rate_pooled_cost",)),
+        ),
+    ),
+    StudyPlan(
+        "pooled_rest_robustness",
+        "PCPO rate from scratch on HopperLongLeg with the pooled cost gradient, seeds 0 and 3, 250k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/rest_robustness",
+        (Stage("screen", ("Hopper",), ("LongLeg",), (0, 3), 250_000, ("pcpo_rate_pooled_cost",)),),
+        eval_episodes=10,
+    ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
     StudyPlan(
