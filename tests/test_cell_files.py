@@ -5,6 +5,7 @@ snapshot is the report of the plain one."""
 from __future__ import annotations
 
 import gzip
+import json
 import shutil
 from pathlib import Path
 
@@ -67,7 +68,8 @@ def test_the_snapshot_stores_a_finished_cells_csvs_compressed_and_no_training_mo
     (results / "manifest.json").write_text("{}")
     for name in CELL_CSV_FILES:
         frame().to_csv(cell / name, index=False)
-    (cell / "result.json").write_text("{}")
+    result = {"env": "HopperLongLeg-v4", "seed": 0, "final_eval": {"mean_reward": 1801.81411222, "episode_costs": [2.0, 0.1]}}
+    (cell / "result.json").write_text(json.dumps(result, indent=1))
     (cell / "model.zip").write_bytes(b"not copied")
     unfinished = results / "train/HopperLongLeg-v4/grpcpo/seed1"  # no result.json yet: a worker still runs it
     unfinished.mkdir()
@@ -85,6 +87,8 @@ def test_the_snapshot_stores_a_finished_cells_csvs_compressed_and_no_training_mo
     ]
     for name in CELL_CSV_FILES:
         assert (copied / f"{name}.gz").read_bytes() == gzip_bytes((cell / name).read_bytes())
+    stored = (copied / "result.json").read_text()
+    assert json.loads(stored) == result and stored.count("\n") == 1  # the same values, on one line
     assert not (dest / "train/HopperLongLeg-v4/grpcpo/seed1").exists()
     with pytest.raises(ValueError, match="another folder"):
         snapshot_cells(results, results)

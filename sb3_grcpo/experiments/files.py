@@ -135,6 +135,12 @@ def gzip_bytes(data: bytes) -> bytes:
     return packer.compress(data) + packer.flush()
 
 
+def compact_json(data: bytes) -> bytes:
+    """A JSON document without its indentation (``,`` and ``:`` with no spaces, one line): the same values, keys in the
+    same order, floats written as Python's shortest round-trip form, so a reader gets back what the original held."""
+    return json.dumps(json.loads(data), separators=(",", ":")).encode() + b"\n"
+
+
 def copy_compressed(folder: str | Path, name: str, dest: str | Path) -> Path | None:
     """Copy a cell's CSV file into ``dest`` gzip-compressed, as a committed snapshot stores it: ``folder/name`` (a
     run's plain file) as ``dest/name.gz`` (:func:`gzip_bytes`), or ``folder/name.gz`` as it is; written through a

@@ -27,7 +27,7 @@ from sb3_grcpo.common.source import VEC_NORMALIZE_FILE
 from sb3_grcpo.experiments.arms import ARMS, STUDIES
 from sb3_grcpo.experiments.cells import CELL_KINDS, MODEL_FILE, RESULT_FILE
 from sb3_grcpo.experiments.config import check_robots, check_variants, parse_overrides
-from sb3_grcpo.experiments.files import CELL_CSV_FILES, copy_compressed, write_bytes_atomic
+from sb3_grcpo.experiments.files import CELL_CSV_FILES, compact_json, copy_compressed, write_bytes_atomic
 from sb3_grcpo.experiments.manifest import MANIFEST_FILE
 
 #: The runner commands a stage can be: the PPO sources, their zero-shot evaluation, and the arm lists.
@@ -294,6 +294,20 @@ _SCREEN_COST_MEASURE: tuple[Stage, ...] = (
     Stage("measure", ("Walker2d",), ("LongLeg",), (0,), 150_000, ("pcpo_rate",)),
 )
 _SCREEN_ROBUSTNESS: tuple[Stage, ...] = (Stage("robust", ("Hopper",), ("LongLeg",), (1, 2), 250_000, ("pcpo_rate",)),)
+
+
+#: The other 10 of the 25 binding cells (kept by the update that projects every violated update).
+_REST_FROM_SCRATCH: tuple[Stage, ...] = (
+    Stage("compare", ("HalfCheetah",), ("LongLeg",), (0,), 300_000, ("pcpo_rate",)),
+    Stage("compare", ("HalfCheetah",), ("ShortLeg",), (0, 2), 300_000, ("pcpo_rate",)),
+    Stage("compare", ("Walker2d",), ("LongLeg",), (0,), 300_000, ("pcpo_rate",)),
+)
+_REST_COST_MEASURE: tuple[Stage, ...] = (
+    Stage("measure", ("Hopper",), ("LongLeg",), (2,), 150_000, ("pcpo_rate",)),
+    Stage("measure", ("Hopper",), ("ShortLeg",), (1,), 150_000, ("pcpo_rate",)),
+    Stage("measure", ("Walker2d",), ("LongLeg",), (1, 2), 150_000, ("pcpo_rate",)),
+)
+_REST_ROBUSTNESS: tuple[Stage, ...] = (Stage("robust", ("Hopper",), ("LongLeg",), (0, 3), 250_000, ("pcpo_rate",)),)
 
 
 def _screen_stages(stages: tuple[Stage, ...], arm: str) -> tuple[Stage, ...]:
@@ -564,6 +578,53 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         (Stage("screen", ("Hopper",), ("LongLeg",), (0, 3), 250_000, ("pcpo_rate_pooled_cost",)),),
         eval_episodes=10,
     ),
+    StudyPlan(
+        "pooled_rest_walker_cost_measure",
+        "PCPO rate from scratch with the pooled cost gradient on the cost-measure study's Walker2dLongLeg seeds 1 and 2, "
+        "150k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/rest_walker_cost_measure",
+        (Stage("screen", ("Walker2d",), ("LongLeg",), (1, 2), 150_000, ("pcpo_rate_pooled_cost",)),),
+    ),
+    StudyPlan(
+        "pooled_rest_from_scratch",
+        "PCPO rate from scratch with the pooled cost gradient on the 4 from-scratch cells beyond the screen's "
+        "(HalfCheetahLongLeg seed 0, HalfCheetahShortLeg seeds 0 and 2, Walker2dLongLeg seed 0), 300k steps",
+        f"{_UPDATE_DEFAULT}/pooled_cost/rest_from_scratch",
+        _screen_stages(_REST_FROM_SCRATCH, "pcpo_rate_pooled_cost"),
+        eval_freq=25_000,
+    ),
+    # The default update (one standard error of margin) on the 10 binding cells beyond the screen's, so that it is
+    # measured on all 25.
+    StudyPlan(
+        "default_rest_from_scratch",
+        "PCPO rate from scratch with the package's default update on the 4 from-scratch cells beyond the screen's",
+        f"{_UPDATE_DEFAULT}/default_rest/from_scratch",
+        _REST_FROM_SCRATCH,
+        eval_freq=25_000,
+    ),
+    StudyPlan(
+        "default_rest_cost_measure",
+        "PCPO rate from scratch with the package's default update on the 4 cost-measure cells beyond the screen's "
+        "(HopperLongLeg seed 2, HopperShortLeg seed 1, Walker2dLongLeg seeds 1 and 2), 150k steps",
+        f"{_UPDATE_DEFAULT}/default_rest/cost_measure",
+        _REST_COST_MEASURE,
+    ),
+    StudyPlan(
+        "default_rest_robustness",
+        "PCPO rate from scratch on HopperLongLeg with the package's default update, seeds 0 and 3, 250k steps",
+        f"{_UPDATE_DEFAULT}/default_rest/robustness",
+        _REST_ROBUSTNESS,
+        eval_episodes=10,
+    ),
+    # The pooled cost gradient without the margin (cost_confidence_sigmas=0) on the screen's 5 cost-measure cells.
+    StudyPlan(
+        "pooled_nomargin_screen_cost_measure",
+        "PCPO rate from scratch with the pooled cost gradient and no margin on the margin screen's 5 cost-measure "
+        "cells, 150k steps",
+        f"{_UPDATE_DEFAULT}/pooled_no_margin/cost_measure",
+        _screen_stages(_SCREEN_COST_MEASURE, "pcpo_rate_pooled_cost"),
+        overrides=("pcpo:cost_confidence_sigmas=0",),
+    ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
     StudyPlan(
@@ -643,9 +704,10 @@ def snapshot_cells(results_dir: str | Path, dest: str | Path) -> list[Path]:
     A cell is finished when its ``result.json`` exists (written last), so a snapshot taken while workers run is
     consistent. Of each finished cell the snapshot keeps its CSV files (``eval.csv``, ``train_episodes.csv`` and
     ``progress.csv``, gzip-compressed: :func:`~sb3_grcpo.experiments.files.copy_compressed`, the same bytes for the same
-    file) and then its ``result.json``; of a source cell also its ``model.zip`` with the optimizer state of a fresh
-    optimizer (:func:`sb3_grcpo.sources.strip_optimizer_state`) and its ``vecnormalize.pkl``, which a study that
-    adopts the snapshot's sources trains from. The training cells'
+    file) and then its ``result.json`` on one line (:func:`~sb3_grcpo.experiments.files.compact_json`); of a source
+    cell also its ``model.zip`` with the optimizer state of a fresh optimizer
+    (:func:`sb3_grcpo.sources.strip_optimizer_state`) and its ``vecnormalize.pkl``, which a study that adopts the
+    snapshot's sources trains from. The training cells'
     models are not kept. Files already in ``dest`` are replaced, others left as they are.
 
     :param results_dir: a results folder with a manifest
@@ -676,5 +738,5 @@ def snapshot_cells(results_dir: str | Path, dest: str | Path) -> list[Path]:
                     written.append(target / VEC_NORMALIZE_FILE)
                     write_bytes_atomic(written[-1], (cell / VEC_NORMALIZE_FILE).read_bytes())
             written.append(target / RESULT_FILE)
-            write_bytes_atomic(written[-1], result.read_bytes())
+            write_bytes_atomic(written[-1], compact_json(result.read_bytes()))
     return written
