@@ -143,3 +143,21 @@ def test_a_figure_is_written_as_a_palette_png_that_keeps_its_look(tmp_path):
     assert palette.mode == "P" and palette.size == Image.open(full).size
     assert (tmp_path / "palette.png").stat().st_size < 0.6 * full.stat().st_size
     assert np.abs(np.asarray(palette.convert("RGB"), dtype=float) - original).mean() < 2.0  # of 255
+
+
+def test_a_snapshot_of_adopted_sources_keeps_only_the_training_cells(tmp_path):
+    results, dest = tmp_path / "runs", tmp_path / "snapshot"
+    for cell in (
+        "source/HopperTilt-v4/ppo/seed0",
+        "zero-shot/HopperLongLeg-v4/source/seed0",
+        "train/HopperLongLeg-v4/grpcpo/seed0",
+    ):
+        (results / cell).mkdir(parents=True)
+        (results / cell / "result.json").write_text("{}")
+    (results / "manifest.json").write_text("{}")
+    written = snapshot_cells(results, dest, kinds=("train",))
+    assert [p.relative_to(dest).as_posix() for p in written] == [
+        "manifest.json",
+        "train/HopperLongLeg-v4/grpcpo/seed0/result.json",
+    ]
+    assert not (dest / "source").exists() and not (dest / "zero-shot").exists()

@@ -697,7 +697,7 @@ def snapshot_of(plan: StudyPlan, study: str | None, out: str | Path | None = Non
     return plan.snapshot_dir(out) if study is None else study_plan(study).snapshot_dir()
 
 
-def snapshot_cells(results_dir: str | Path, dest: str | Path) -> list[Path]:
+def snapshot_cells(results_dir: str | Path, dest: str | Path, kinds: tuple[str, ...] = CELL_KINDS) -> list[Path]:
     """Copy a results folder's manifest and every finished cell's small files into ``dest``: the snapshot a study
     commits, which its reports are made from.
 
@@ -712,6 +712,8 @@ def snapshot_cells(results_dir: str | Path, dest: str | Path) -> list[Path]:
 
     :param results_dir: a results folder with a manifest
     :param dest: the snapshot folder (created)
+    :param kinds: the kinds of cell kept (a study whose sources are adopted keeps its "train" cells only: its sources
+        and zero-shot cells are those of the snapshot it adopted them from)
     :return: the files written, manifest first
     :raises ValueError: when ``results_dir`` has no manifest, or ``dest`` is the results folder itself
     """
@@ -724,7 +726,7 @@ def snapshot_cells(results_dir: str | Path, dest: str | Path) -> list[Path]:
         raise ValueError(f"The snapshot of {results} must go to another folder than the results folder itself.")
     written = [dest / MANIFEST_FILE]
     write_bytes_atomic(written[0], (results / MANIFEST_FILE).read_bytes())
-    for kind in CELL_KINDS:
+    for kind in kinds:
         for result in sorted(results.glob(f"{kind}/*/*/seed*/{RESULT_FILE}")):
             cell = result.parent
             target = dest / cell.relative_to(results)
