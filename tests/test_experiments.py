@@ -642,7 +642,7 @@ def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_fro
 
     import torch
 
-    from sb3_grcpo.experiments.files import CELL_CSV_FILES, gzip_bytes
+    from sb3_grcpo.experiments.files import CELL_CSV_FILES, compact_json, gzip_bytes
     from sb3_grcpo.experiments.studies import snapshot_cells
     from sb3_grcpo.sources import OPTIMIZER_ENTRY
 
@@ -661,7 +661,7 @@ def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_fro
     assert {p.parts[0] for p in finished} == {"source", "zero-shot", "train"}
     assert sorted(p.parent.relative_to(cells) for p in cells.glob("*/*/*/seed*/result.json")) == finished
     for cell in finished:
-        assert (cells / cell / "result.json").read_bytes() == (root / cell / "result.json").read_bytes()
+        assert (cells / cell / "result.json").read_bytes() == compact_json((root / cell / "result.json").read_bytes())
         for name in CELL_CSV_FILES:
             if (root / cell / name).is_file():
                 assert (cells / cell / f"{name}.gz").read_bytes() == gzip_bytes((root / cell / name).read_bytes())
