@@ -29,7 +29,7 @@ gradient changes the surrogate by ``sqrt(2 delta signal)``; along one rollout's 
 Prints a table (per cell, gradient and lambda: the signal with its standard error and one rollout's noise, the
 signal's share at 1, 4 and 16 rollouts per update, the rollouts per update for a share of one half, the mean
 correlation of two independent rollouts' gradients in the Fisher metric, the surrogate changes above) and writes
-it as ``signal.csv`` under ``--results``, with the matrices ``M`` in ``products.csv.gz``.
+it as ``signal.csv`` under ``--results``, with the matrices ``M`` in ``products.csv.xz``.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 from sb3_grcpo import PCPO
 from sb3_grcpo.common.buffers import compute_gae
 from sb3_grcpo.common.projection import gradient_signal_and_noise, solve_fisher_system
-from sb3_grcpo.experiments.files import gzip_bytes, write_bytes_atomic
+from sb3_grcpo.experiments.files import compressed_bytes, write_bytes_atomic
 
 
 def cost_advantages_with_lambda(model: PCPO, gae_lambda: float) -> th.Tensor:
@@ -135,7 +135,7 @@ def signal_row(products: np.ndarray, target_kl: float) -> dict[str, float]:
 
 
 def summarise(matrices: pd.DataFrame) -> pd.DataFrame:
-    """One row per cell and lambda from the saved matrices (``products.csv.gz``)."""
+    """One row per cell and lambda from the saved matrices (``products.csv.xz``)."""
     rows = []
     for (cell, gradient, lam), block in matrices.groupby(["cell", "gradient", "lambda"], sort=False):
         products = block.sort_values("rollout")[[str(j) for j in range(len(block))]].to_numpy(dtype=float)
@@ -152,9 +152,9 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=12, help="rollouts of n_steps per cell; default 12")
     parser.add_argument("--cost-lambda", type=float, nargs="+", default=[0.97], help="cost GAE lambdas; default 0.97")
     parser.add_argument("--seed", type=int, default=0, help="seed of the envs and the sampling; default 0")
-    parser.add_argument("--results", type=Path, required=True, help="folder for signal.csv and products.csv.gz")
+    parser.add_argument("--results", type=Path, required=True, help="folder for signal.csv and products.csv.xz")
     parser.add_argument(
-        "--from-products", action="store_true", help="rebuild signal.csv from the results' products.csv.gz, collect nothing"
+        "--from-products", action="store_true", help="rebuild signal.csv from the results' products.csv.xz, collect nothing"
     )
     args = parser.parse_args()
     if args.rollouts < 5:
@@ -164,7 +164,7 @@ def main() -> None:
     th.set_num_threads(1)
 
     if args.from_products:
-        matrices = pd.read_csv(args.results / "products.csv.gz")
+        matrices = pd.read_csv(args.results / "products.csv.xz")
     else:
         blocks = []
         for cell in args.cell:
@@ -182,7 +182,7 @@ def main() -> None:
             )
         matrices = pd.concat(blocks)
         args.results.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(args.results / "products.csv.gz", gzip_bytes(matrices.to_csv(index=False).encode()))
+        write_bytes_atomic(args.results / "products.csv.xz", compressed_bytes(matrices.to_csv(index=False).encode()))
     summary = summarise(matrices)
     summary.to_csv(args.results / "signal.csv", index=False)
     print(summary.to_markdown(index=False, floatfmt=".4g"))

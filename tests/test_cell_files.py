@@ -1,11 +1,11 @@
-"""A cell's CSV files plain (as a run writes them) or gzip-compressed (as a committed snapshot stores them): the one
+"""A cell's CSV files plain (as a run writes them) or xz-compressed (as a committed snapshot stores them): the one
 reader takes either, the compression is deterministic, the snapshot compresses, and the report of a compressed
 snapshot is the report of the plain one."""
 
 from __future__ import annotations
 
-import gzip
 import json
+import lzma
 import shutil
 from pathlib import Path
 
@@ -17,8 +17,8 @@ from sb3_grcpo.experiments.files import (
     EVAL_FILE,
     PROGRESS_FILE,
     cell_csv,
+    compressed_bytes,
     copy_compressed,
-    gzip_bytes,
     read_cell_csv,
     read_progress,
 )
@@ -37,10 +37,10 @@ def test_a_cell_csv_is_read_plain_or_compressed(tmp_path):
     plain, packed = tmp_path / "plain", tmp_path / "packed"
     plain.mkdir()
     frame().to_csv(plain / EVAL_FILE, index=False)
-    assert copy_compressed(plain, EVAL_FILE, packed) == packed / "eval.csv.gz"
+    assert copy_compressed(plain, EVAL_FILE, packed) == packed / "eval.csv.xz"
     assert not (packed / EVAL_FILE).exists() and copy_compressed(plain, PROGRESS_FILE, packed) is None
-    assert copy_compressed(packed, EVAL_FILE, tmp_path / "again").read_bytes() == (packed / "eval.csv.gz").read_bytes()
-    assert cell_csv(plain, EVAL_FILE) == plain / EVAL_FILE and cell_csv(packed, EVAL_FILE) == packed / "eval.csv.gz"
+    assert copy_compressed(packed, EVAL_FILE, tmp_path / "again").read_bytes() == (packed / "eval.csv.xz").read_bytes()
+    assert cell_csv(plain, EVAL_FILE) == plain / EVAL_FILE and cell_csv(packed, EVAL_FILE) == packed / "eval.csv.xz"
     pd.testing.assert_frame_equal(read_cell_csv(plain, EVAL_FILE), frame())
     pd.testing.assert_frame_equal(read_cell_csv(packed, EVAL_FILE), frame())
     (packed / EVAL_FILE).write_text("timesteps\n99\n")  # a plain file (a run's) is read before a compressed one
@@ -49,15 +49,15 @@ def test_a_cell_csv_is_read_plain_or_compressed(tmp_path):
 
 def test_a_missing_or_empty_cell_csv_reads_as_an_empty_table(tmp_path):
     assert cell_csv(tmp_path, PROGRESS_FILE) is None and read_progress(tmp_path).empty
-    (tmp_path / "progress.csv.gz").write_bytes(gzip_bytes(b""))  # a run that logged nothing yet, compressed
-    assert cell_csv(tmp_path, PROGRESS_FILE) == tmp_path / "progress.csv.gz" and read_progress(tmp_path).empty
+    (tmp_path / "progress.csv.xz").write_bytes(compressed_bytes(b""))  # a run that logged nothing yet, compressed
+    assert cell_csv(tmp_path, PROGRESS_FILE) == tmp_path / "progress.csv.xz" and read_progress(tmp_path).empty
 
 
-def test_the_compression_is_deterministic_and_plain_gzip():
+def test_the_compression_is_deterministic_and_plain_xz():
     data = frame().to_csv(index=False).encode() * 50
-    packed = gzip_bytes(data)
-    assert packed == gzip_bytes(data) and gzip.decompress(packed) == data
-    assert packed[:4] == b"\x1f\x8b\x08\x00" and packed[4:8] == b"\x00\x00\x00\x00"  # no name flag, no time
+    packed = compressed_bytes(data)
+    assert packed == compressed_bytes(data) and lzma.decompress(packed) == data
+    assert packed[:6] == b"\xfd7zXZ\x00"  # the xz magic: xz and pandas read it
     assert len(packed) < len(data) / 5
 
 
@@ -80,13 +80,13 @@ def test_the_snapshot_stores_a_finished_cells_csvs_compressed_and_no_training_mo
     assert written[0] == dest / "manifest.json" and written[-1] == dest / "train/HopperLongLeg-v4/grpcpo/seed0/result.json"
     copied = dest / "train/HopperLongLeg-v4/grpcpo/seed0"
     assert sorted(p.name for p in copied.iterdir()) == [
-        "eval.csv.gz",
-        "progress.csv.gz",
+        "eval.csv.xz",
+        "progress.csv.xz",
         "result.json",
-        "train_episodes.csv.gz",
+        "train_episodes.csv.xz",
     ]
     for name in CELL_CSV_FILES:
-        assert (copied / f"{name}.gz").read_bytes() == gzip_bytes((cell / name).read_bytes())
+        assert (copied / f"{name}.xz").read_bytes() == compressed_bytes((cell / name).read_bytes())
     stored = (copied / "result.json").read_text()
     assert json.loads(stored) == result and stored.count("\n") == 1  # the same values, on one line
     assert not (dest / "train/HopperLongLeg-v4/grpcpo/seed1").exists()
@@ -103,11 +103,11 @@ def test_the_report_of_a_compressed_snapshot_is_that_of_the_plain_one(tmp_path):
 
     packed = tmp_path / "packed"
     shutil.copytree(FLOOR_CELLS, packed)
-    assert list(packed.rglob("*.csv.gz")) and not list(packed.rglob("eval.csv"))
+    assert list(packed.rglob("*.csv.xz")) and not list(packed.rglob("eval.csv"))
     plain = tmp_path / "plain"
     shutil.copytree(FLOOR_CELLS, plain)
-    for path in plain.rglob("*.csv.gz"):
-        path.with_suffix("").write_bytes(gzip.decompress(path.read_bytes()))
+    for path in plain.rglob("*.csv.xz"):
+        path.with_suffix("").write_bytes(lzma.decompress(path.read_bytes()))
         path.unlink()
     write_report(packed, tmp_path / "report_packed")
     write_report(plain, tmp_path / "report_plain")
@@ -115,8 +115,8 @@ def test_the_report_of_a_compressed_snapshot_is_that_of_the_plain_one(tmp_path):
     assert {"report.md", "limit_table.csv", "curves_eval.csv", "curves_train.csv"} <= set(written)
     for name in written:
         assert (tmp_path / "report_packed" / name).read_bytes() == (tmp_path / "report_plain" / name).read_bytes(), name
-    assert len(pd.read_csv(tmp_path / "report_packed/curves_train.csv")) > 100  # the curves came from the .csv.gz files
-    assert "no training log kept" not in (tmp_path / "report_packed/limit_table.md").read_text()  # progress.csv.gz read
+    assert len(pd.read_csv(tmp_path / "report_packed/curves_train.csv")) > 100  # the curves came from the .csv.xz files
+    assert "no training log kept" not in (tmp_path / "report_packed/limit_table.md").read_text()  # progress.csv.xz read
 
 
 def test_a_figure_is_written_as_a_palette_png_that_keeps_its_look(tmp_path):

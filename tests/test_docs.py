@@ -194,7 +194,7 @@ def test_the_report_aggregates_are_ignored():
     kept = [
         "benchmarks/results/evaluation/cells/source/HopperTilt-v4/ppo/seed0/model.zip",
         "benchmarks/results/evaluation/fig2_reward.png",
-        "benchmarks/results/evaluation/cells/train/HopperLongLeg-v4/grpcpo/seed0/eval.csv.gz",
+        "benchmarks/results/evaluation/cells/train/HopperLongLeg-v4/grpcpo/seed0/eval.csv.xz",
         "benchmarks/results/robustness/steps250k/curves.png",  # made by a script the tree no longer has
     ]
     if not (REPO / ".git").exists():

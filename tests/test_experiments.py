@@ -642,7 +642,7 @@ def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_fro
 
     import torch
 
-    from sb3_grcpo.experiments.files import CELL_CSV_FILES, compact_json, gzip_bytes
+    from sb3_grcpo.experiments.files import CELL_CSV_FILES, compact_json, compressed_bytes
     from sb3_grcpo.experiments.studies import snapshot_cells
     from sb3_grcpo.sources import OPTIMIZER_ENTRY
 
@@ -664,7 +664,7 @@ def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_fro
         assert (cells / cell / "result.json").read_bytes() == compact_json((root / cell / "result.json").read_bytes())
         for name in CELL_CSV_FILES:
             if (root / cell / name).is_file():
-                assert (cells / cell / f"{name}.gz").read_bytes() == gzip_bytes((root / cell / name).read_bytes())
+                assert (cells / cell / f"{name}.xz").read_bytes() == compressed_bytes((root / cell / name).read_bytes())
         assert not list((cells / cell).glob("*.csv"))
         if cell.parts[0] != "source":
             assert not (cells / cell / "model.zip").exists() and not (cells / cell / "vecnormalize.pkl").exists()

@@ -120,7 +120,7 @@ def test_the_study_snapshots_the_cells_and_reports_them_beside_omnisafe(tiny, ca
     out = root / "out"
     argv = ["study", "velocity_benchmark", "--part", "snapshot", "--results-dir", str(results), "--out", str(out)]
     assert main(argv) == 0
-    assert (out / f"cells/train/{ENV}/ppolag_rate/seed0/eval.csv.gz").is_file()
+    assert (out / f"cells/train/{ENV}/ppolag_rate/seed0/eval.csv.xz").is_file()
     assert "velocity_table.md" in capsys.readouterr().out  # the terminal names the table
     report = (out / "report.md").read_text()
     assert report.startswith("# sb3-grcpo velocity benchmark report") and "## Velocity tasks: training curves" in report

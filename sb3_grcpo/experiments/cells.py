@@ -16,8 +16,8 @@ return, cost, length), ``progress.csv`` (the SB3 logger) and, written atomically
 ``result.json``: a cell is finished exactly when that file exists. While a process runs a cell it
 holds the folder's ``.lock`` (:func:`~sb3_grcpo.experiments.run.claim_cell`). What a cell trains is its
 arm (:mod:`~sb3_grcpo.experiments.arms`), built by :mod:`~sb3_grcpo.experiments.models` and run by
-:mod:`~sb3_grcpo.experiments.run`. A committed snapshot of a results folder stores the CSV files gzip-compressed
-(``eval.csv.gz``); every reader takes either form (:func:`~sb3_grcpo.experiments.files.read_cell_csv`).
+:mod:`~sb3_grcpo.experiments.run`. A committed snapshot of a results folder stores the CSV files xz-compressed
+(``eval.csv.xz``); every reader takes either form (:func:`~sb3_grcpo.experiments.files.read_cell_csv`).
 """
 
 from __future__ import annotations

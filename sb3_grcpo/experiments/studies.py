@@ -702,7 +702,7 @@ def snapshot_cells(results_dir: str | Path, dest: str | Path, kinds: tuple[str, 
 
     A cell is finished when its ``result.json`` exists (written last), so a snapshot taken while workers run is
     consistent. Of each finished cell the snapshot keeps its CSV files (``eval.csv``, ``train_episodes.csv`` and
-    ``progress.csv``, gzip-compressed: :func:`~sb3_grcpo.experiments.files.copy_compressed`, the same bytes for the same
+    ``progress.csv``, xz-compressed: :func:`~sb3_grcpo.experiments.files.copy_compressed`, the same bytes for the same
     file) and then its ``result.json`` on one line (:func:`~sb3_grcpo.experiments.files.compact_json`); of a source
     cell also its ``model.zip`` with the optimizer state of a fresh optimizer
     (:func:`sb3_grcpo.sources.strip_optimizer_state`) and its ``vecnormalize.pkl``, which a study that adopts the
