@@ -124,3 +124,8 @@ def test_the_report_part_rebuilds_a_committed_report_byte_for_byte(tmp_path):
     for path in committed:
         name = Path(path).relative_to(plan.output)
         assert (out / name).read_bytes() == (REPO / path).read_bytes(), name
+
+
+def test_a_study_with_adopted_sources_snapshots_its_training_cells_only():
+    assert study_plan("ant_zoo_default").snapshot_kinds == ("train",)
+    assert set(study_plan("evaluation").snapshot_kinds) == {"source", "zero-shot", "train"}

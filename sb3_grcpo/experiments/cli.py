@@ -36,16 +36,7 @@ from pathlib import Path
 from sb3_grcpo import sources
 from sb3_grcpo.envs.registration import SOURCE_VARIANT, env_id
 from sb3_grcpo.experiments.arms import ARMS, DEPENDENT_ARMS, PAPER_COMPARE_METHODS, STUDIES, Study
-from sb3_grcpo.experiments.cells import (
-    CELL_KINDS,
-    Cell,
-    Experiment,
-    is_finished,
-    source_cell,
-    source_dir,
-    train_cell,
-    zero_shot_cell,
-)
+from sb3_grcpo.experiments.cells import Cell, Experiment, is_finished, source_cell, source_dir, train_cell, zero_shot_cell
 from sb3_grcpo.experiments.config import (
     TASK_ROBOTS,
     TASK_TARGETS,
@@ -515,8 +506,8 @@ def cmd_study_plan(args: argparse.Namespace) -> StudyPlan | None:
                     f"[{plan.name}] no results folder {results} (no {MANIFEST_FILE}) to snapshot: run `sb3-grcpo study "
                     f"{plan.name}` first, or pass --results-dir."
                 )
-            kinds = ("train",) if plan.sources_from else CELL_KINDS
-            print(f"[{plan.name}] snapshot: {len(snapshot_cells(results, dest, kinds))} files in {dest}", flush=True)
+            written = snapshot_cells(results, dest, plan.snapshot_kinds)
+            print(f"[{plan.name}] snapshot: {len(written)} files in {dest}", flush=True)
         elif kind in ("adopt", "stage", "report"):
             if kind == "report":
                 _snapshots_exist(plan, [Path(argv[i + 1]) for i, a in enumerate(argv) if a.endswith("results-dir")])

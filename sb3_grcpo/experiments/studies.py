@@ -220,6 +220,12 @@ class StudyPlan:
         """Where the study's snapshot is: :attr:`cells` in ``out`` (default :attr:`output`)."""
         return Path(out if out is not None else self.output) / self.cells
 
+    @property
+    def snapshot_kinds(self) -> tuple[str, ...]:
+        """The kinds of cell its snapshot keeps: its training cells only when its sources are adopted (its sources
+        and zero-shot cells are those of the snapshot they came from), else every kind."""
+        return ("train",) if self.sources_from else CELL_KINDS
+
     def references(self) -> list[str]:
         """The other studies this one reads: its sources' study and the snapshots of its reports and extras."""
         named = [self.sources_from, *(s for r in self.reports for s in r.snapshots)]
@@ -565,16 +571,13 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the pooled cost gradient on 2 more cost-measure cells (HopperLongLeg seed 2, "
         "HopperShortLeg seed 1), 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_cost_measure",
-        (
-            Stage("screen", ("Hopper",), ("LongLeg",), (2,), 150_000, ("pcpo_rate_pooled_cost",)),
-            Stage("screen", ("Hopper",), ("ShortLeg",), (1,), 150_000, ("pcpo_rate_pooled_cost",)),
-        ),
+        _screen_stages(_REST_COST_MEASURE[:2], "pcpo_rate_pooled_cost"),
     ),
     StudyPlan(
         "pooled_rest_robustness",
         "PCPO rate from scratch on HopperLongLeg with the pooled cost gradient, seeds 0 and 3, 250k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_robustness",
-        (Stage("screen", ("Hopper",), ("LongLeg",), (0, 3), 250_000, ("pcpo_rate_pooled_cost",)),),
+        _screen_stages(_REST_ROBUSTNESS, "pcpo_rate_pooled_cost"),
         eval_episodes=10,
     ),
     StudyPlan(
@@ -582,7 +585,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the pooled cost gradient on the cost-measure study's Walker2dLongLeg seeds 1 and 2, "
         "150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_walker_cost_measure",
-        (Stage("screen", ("Walker2d",), ("LongLeg",), (1, 2), 150_000, ("pcpo_rate_pooled_cost",)),),
+        _screen_stages(_REST_COST_MEASURE[2:], "pcpo_rate_pooled_cost"),
     ),
     StudyPlan(
         "pooled_rest_from_scratch",
