@@ -412,7 +412,7 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
     """Known answer: on SharedNoiseEnv the reward step does not change the cost (different action dimensions) but
     the per-sample advantages share an exogenous coin (a costly step is a low-reward step), and the actor has more
     parameters (356) than a rollout has samples (256). The limit is just below the start's exact cost (1.0).
-    With the default every violated update is projected, though PCPO's test would have skipped some, and the exact
+    With the default every violated update is projected, though PCPO's test would have skipped most, and the exact
     expected cost falls to the limit; in sample, the shared noise makes a . d look negative, so they are not, and
     the cost stays."""
     from stable_baselines3.common.logger import configure
@@ -433,8 +433,8 @@ def test_a_violated_constraint_is_projected_when_reward_and_cost_share_only_nois
     cost = expected_shared_noise_cost(model, obs_dim)
     if model.projection_estimate == "cross_fit":
         assert len(violated) >= 5 and projected_share == 1.0 and cost <= limit + 0.01
-        assert (violated["train/constraint_prediction"] < 0).any()  # PCPO's own test would have skipped these
-        assert violated["train/constraint_prediction_in_sample"].median() < -0.1  # what the in-sample test would see
+        # PCPO's own test, which reads the in-sample prediction, would have skipped most of them
+        assert violated["train/constraint_prediction_in_sample"].median() < 0.0
     else:
         assert projected_share <= 0.1 and cost > limit + 0.05
 
@@ -546,3 +546,80 @@ def test_the_default_margin_is_one_standard_error_for_an_absolute_limit_cross_fi
     given.save(tmp_path / "pcpo")
     assert PCPO.load(tmp_path / "pcpo").cost_confidence_sigmas == 2.0
     assert GRPCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).cost_confidence_sigmas == 0.0
+
+
+def _rollout(model):
+    _, callback = model._setup_learn(model.n_steps * 10)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=model.n_steps)
+    return next(model.rollout_buffer.get(batch_size=None))
+
+
+def _surrogate_gradient(model, past, mask, actor_params):
+    """The gradient of mean(A_C * pi(a|s) / pi_k(a|s)) over one half of an earlier rollout, written out."""
+    distribution = model.policy.get_distribution(past.observations[mask])
+    ratio = th.exp(distribution.log_prob(past.actions[mask]) - past.log_prob[mask])
+    surrogate = (past.cost_advantages[mask] * ratio).mean()
+    return th.cat([g.flatten() for g in th.autograd.grad(surrogate, actor_params)])
+
+
+def test_the_cost_gradient_pools_four_rollouts_for_an_absolute_limit_cross_fitted_and_one_otherwise():
+    from sb3_grcpo import GRPCPO
+    from sb3_grcpo.pcpo.pcpo import POOLED_COST_ROLLOUTS, cost_gradient_rollouts
+
+    assert POOLED_COST_ROLLOUTS == 4
+    assert cost_gradient_rollouts("cross_fit", absolute_limit=True) == 4
+    assert cost_gradient_rollouts("in_sample", absolute_limit=True) == 1
+    assert cost_gradient_rollouts("cross_fit", absolute_limit=False) == 1
+    assert PCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).cost_gradient_rollouts == 4
+    assert PCPO("MlpPolicy", make_env(), seed=0, projection_estimate="in_sample", **TOY_KWARGS).cost_gradient_rollouts == 1
+    assert GRPCPO("MlpPolicy", make_env(), seed=0, **TOY_KWARGS).cost_gradient_rollouts == 1
+
+
+def test_the_first_update_is_one_rollouts_and_later_ones_pool_each_halfs_importance_weighted_cost_gradients():
+    model = PCPO("MlpPolicy", make_env(n_envs=2), seed=0, cost_limit=COST_LIMIT, **TOY_KWARGS)
+    first = model.policy_gradients(_rollout(model))
+    assert model.pool_cost_gradient(first) is first  # nothing pooled yet
+    assert len(model._past_rollouts) == 1
+
+    # move the policy, so that the first rollout's importance weights differ from 1
+    with th.no_grad():
+        for param in first.actor_params:
+            param.add_(0.05 * th.randn_like(param))
+    current = model.policy_gradients(_rollout(model))
+    past = model._past_rollouts[0]
+    pooled = model.pool_cost_gradient(current)
+    assert th.equal(pooled.g, current.g)  # the reward gradient is the current rollout's alone
+    for half, current_half, mask in (
+        (pooled.halves.a_a, current.halves.a_a, past.in_a),
+        (pooled.halves.a_b, current.halves.a_b, ~past.in_a),
+    ):  # weights 1 and 0.5: the pooled half is (current + 0.5 * earlier) / 1.5
+        earlier = _surrogate_gradient(model, past, mask, current.actor_params)
+        assert not th.allclose(earlier, current_half, atol=1e-4)
+        assert th.allclose(half, (current_half + 0.5 * earlier) / 1.5, atol=1e-6)
+    share = pooled.halves.share_a
+    assert th.allclose(pooled.a, share * pooled.halves.a_a + (1 - share) * pooled.halves.a_b)
+    assert len(model._past_rollouts) == 2
+    for _ in range(3):
+        model.pool_cost_gradient(model.policy_gradients(_rollout(model)))
+    assert len(model._past_rollouts) == 3  # K - 1 earlier rollouts
+
+    paper = PCPO("MlpPolicy", make_env(n_envs=2), seed=0, projection_estimate="in_sample", **TOY_KWARGS)
+    for _ in range(2):  # one rollout's gradients, nothing kept
+        terms = paper.policy_gradients(_rollout(paper))
+        assert paper.pool_cost_gradient(terms) is terms and not paper._past_rollouts
+
+
+def test_the_pool_is_saved_and_a_loaded_model_pools_as_the_saved_one_would(tmp_path):
+    model = PCPO("MlpPolicy", make_env(n_envs=2), seed=0, cost_limit=COST_LIMIT, **TOY_KWARGS).learn(600)
+    assert len(model._past_rollouts) == 3
+    model.save(tmp_path / "pcpo")
+    loaded = PCPO.load(tmp_path / "pcpo", env=make_env(n_envs=2))
+    assert len(loaded._past_rollouts) == 3
+    for kept, restored in zip(model._past_rollouts, loaded._past_rollouts, strict=True):
+        assert all(th.equal(x, y) for x, y in zip(kept, restored, strict=True))
+    data = _rollout(model)
+    a_saved = model.pool_cost_gradient(model.policy_gradients(data)).a
+    a_loaded = loaded.pool_cost_gradient(loaded.policy_gradients(data)).a
+    assert th.allclose(a_saved, a_loaded) and not th.allclose(a_saved, model.policy_gradients(data).a, atol=1e-5)
+    loaded.learn(200, reset_num_timesteps=False)
+    assert loaded._n_updates == model._n_updates + 2 - 1  # model's extra pooled call above made no update

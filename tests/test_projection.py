@@ -335,3 +335,12 @@ def test_the_halves_mean_of_solves_is_the_solve_of_the_whole_batchs_gradient():
         whole = th.linalg.solve(h, halves_mean(a_a, a_b, share))
         assert th.allclose(halves_mean(th.linalg.solve(h, a_a), th.linalg.solve(h, a_b), share), whole, rtol=1e-10)
     assert th.equal(halves_mean(a_a, a_b, 0.5), (a_a + a_b) / 2)
+
+
+def test_pooled_mean_weighs_each_rollout_by_the_decay_to_its_age():
+    from sb3_grcpo.common.projection import pooled_mean
+
+    gradients = [th.tensor([1.0]), th.tensor([2.0]), th.tensor([4.0])]
+    assert pooled_mean(gradients, 0.5).item() == pytest.approx((1.0 + 0.5 * 2.0 + 0.25 * 4.0) / 1.75)
+    assert pooled_mean(gradients[:1], 0.5).item() == 1.0
+    assert pooled_mean(gradients, 1.0).item() == pytest.approx(7.0 / 3.0)

@@ -73,6 +73,18 @@ def cross_fitted_product(u_a: th.Tensor, u_b: th.Tensor, v_a: th.Tensor, v_b: th
     return 0.5 * (float(th.dot(u_a, v_b)) + float(th.dot(u_b, v_a)))
 
 
+def pooled_mean(gradients: list[th.Tensor], decay: float) -> th.Tensor:
+    """
+    The weighted mean of per-rollout gradients, newest first, with weights ``decay ** age`` (age 0: the newest):
+    the pooled cost gradient of CPO's original code (``batch_aggregate_n``, weights ``0.5 ** age``).
+
+    :param gradients: one gradient per rollout, the current rollout's first
+    :param decay: the weight's base, in (0, 1]
+    """
+    weights = [decay**age for age in range(len(gradients))]
+    return sum(w * grad for w, grad in zip(weights, gradients, strict=True)) / sum(weights)
+
+
 def halves_mean(v_a: th.Tensor, v_b: th.Tensor, share_a: float) -> th.Tensor:
     """
     The whole batch's value of a quantity linear in its gradient, from its two halves: ``share_a * v_A +

@@ -52,9 +52,6 @@ class Arm:
     :param description: what the arm is, in one line (the report's tables and the CLI's help)
     :param retired_in: None for an arm that runs; else the package version that retired it: its committed cells were
         made by an earlier version with settings this one no longer has, so it is reported, not run
-    :param candidate: None for the algorithm's own class; else the update candidate under study that the arm trains in
-        its place (a name of :data:`~sb3_grcpo.experiments.candidates.CANDIDATES`, a subclass of the algorithm's
-        class whose own arguments the switches give)
     """
 
     name: str
@@ -65,7 +62,6 @@ class Arm:
     limit_from: str | None = None
     description: str = ""
     retired_in: str | None = None
-    candidate: str | None = None
 
     def __post_init__(self) -> None:
         if self.algo not in ARM_ALGOS:
@@ -76,27 +72,14 @@ class Arm:
             raise ValueError(f"Arm {self.name!r}: unknown start {self.start!r}, use one of {list(STARTS)}.")
         if self.start == "reference_only" and self.algo != "grpcpo":
             raise ValueError(f"Arm {self.name!r}: only GRPCPO has a reference policy apart from its start.")
-        if self.candidate is not None:
-            from sb3_grcpo.experiments.candidates import CANDIDATES
-            from sb3_grcpo.hyperparams import algo_class
-
-            if self.candidate not in CANDIDATES or not issubclass(CANDIDATES[self.candidate], algo_class(self.algo)):
-                raise ValueError(
-                    f"Arm {self.name!r}: {self.candidate!r} is not a candidate of {self.algo!r}; use one of "
-                    f"{[name for name, klass in CANDIDATES.items() if issubclass(klass, algo_class(self.algo))]}."
-                )
         object.__setattr__(self, "switches", _frozen(self.switches))
 
     @property
     def model_class(self) -> type:
-        """The class the arm trains: its candidate's, or its algorithm's."""
+        """The class the arm trains: its algorithm's."""
         from sb3_grcpo.hyperparams import algo_class
 
-        if self.candidate is None:
-            return algo_class(self.algo)
-        from sb3_grcpo.experiments.candidates import CANDIDATES
-
-        return CANDIDATES[self.candidate]
+        return algo_class(self.algo)
 
     @property
     def from_source(self) -> bool:
@@ -144,9 +127,9 @@ ARMS: Mapping[str, Arm] = MappingProxyType(
                 {**RATE, "cost_gradient_rollouts": 4, "cost_gradient_decay": 0.5},
                 description=(
                     "PCPO from scratch, rate measure, the cost gradient pooled over the last 4 rollouts with importance "
-                    "weights 0.5 ** age (a candidate under study)"
+                    "weights 0.5 ** age (the cross-fitted update of an absolute limit since 0.3.0: pcpo_rate)"
                 ),
-                candidate="pooled_cost_gradient",
+                retired_in="0.3.0",
             ),
             Arm(
                 "pcpo_rate_cross_fit_test",
@@ -372,14 +355,13 @@ STUDIES: Mapping[str, Study] = MappingProxyType(
                     "pcpo_rate_cross_fit_test",
                     "pcpo_rate_confident",
                     "pcpo_rate_every_violation",
+                    "pcpo_rate_pooled_cost",
                 ),
                 default_arms=("trpo", "pcpo_rate_in_sample", "pcpo_rate"),
                 own_arms=("trpo",),
                 default_variants=("LongLeg",),
             ),
             # Safety-Gymnasium's velocity tasks: PCPO and PPOLag from scratch, each with its package settings.
-            # The update candidates under study (sb3_grcpo.experiments.candidates), each on the cells of a screen.
-            Study("screen", arms=("pcpo_rate_pooled_cost",)),
             Study(
                 "velocity",
                 arms=("pcpo_rate", "ppolag_rate"),

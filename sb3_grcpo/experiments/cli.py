@@ -129,7 +129,6 @@ STUDY_HELP: dict[str, str] = {
     "ablate": "ablations on one variant (default HopperLongLeg-v4)",
     "measure": "the cost measures (episode cost vs cost per step) per variant and seed",
     "robust": "PCPO across seeds beside the unconstrained TRPO with the same settings (default HopperLongLeg-v4)",
-    "screen": "an update candidate under study, per variant and seed (its arms train subclasses of PCPO)",
     "velocity": "PCPO and PPOLag from scratch on Safety-Gymnasium's velocity tasks, per robot and seed (HopperVelocity-v4)",
 }
 

@@ -50,7 +50,7 @@ def build_model(experiment: Experiment, env: str, method: str, seed: int) -> tup
             "version, with settings this one no longer has, so it is reported, not run. Run another of the study's arms."
         )
     settings = arm_settings(experiment, env, spec)
-    allowed = algo_parameters(spec.algo)  # the settings the algorithm takes; a candidate's own come in its switches
+    allowed = algo_parameters(spec.algo)  # the settings the algorithm takes
     kwargs: dict[str, Any] = {k: v for k, v in settings.kwargs.items() if k in allowed}
     kwargs.update(spec.switches)
     info: dict[str, Any] = {}

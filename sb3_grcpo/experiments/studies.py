@@ -316,11 +316,6 @@ _REST_COST_MEASURE: tuple[Stage, ...] = (
 _REST_ROBUSTNESS: tuple[Stage, ...] = (Stage("robust", ("Hopper",), ("LongLeg",), (0, 3), 250_000, ("pcpo_rate",)),)
 
 
-def _screen_stages(stages: tuple[Stage, ...], arm: str) -> tuple[Stage, ...]:
-    """The cells of ``stages`` trained by a candidate's arm (the runner's ``screen`` command)."""
-    return tuple(Stage("screen", s.robots, s.variants, s.seeds, s.budget, (arm,)) for s in stages)
-
-
 #: Every study, by name.
 STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
     StudyPlan(
@@ -487,6 +482,17 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         sources_from="ant_zoo_settings",
         extras=(Extra("activity", "activity", (Snapshot("in_sample", "ant_zoo_settings"), Snapshot("default"))),),
     ),
+    StudyPlan(
+        "ant_zoo_pooled",
+        "The zoo-settings AntLongLeg comparison with the pooled cost gradient (0.3.0's update), from part 2e's source: "
+        "GRPCPO and PCPO from the source at the reference quantile, each with both measures, 300k steps, 3 seeds",
+        f"{_EVALUATION}/ant_zoo_pooled",
+        (_ANT_LONGLEG_MEASURE,),
+        eval_freq=50_000,
+        overrides=ANT_ZOO_OVERRIDES,
+        sources_from="ant_zoo_settings",
+        committed=False,
+    ),
     # The confidence margin (cost_confidence_sigmas=1) screened on the binding cells of the update with every violated
     # update projected: its ten misses and five of its kept cells, each study's own protocol.
     StudyPlan(
@@ -540,28 +546,29 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         eval_episodes=10,
         overrides=("pcpo:n_steps=8192",),
     ),
-    # A cost gradient pooled over the last 4 rollouts with importance weights (the candidate PooledCostPCPO), the
-    # default update otherwise, on the same 15 cells and budgets as the margin screen.
+    # A cost gradient pooled over the last 4 rollouts with importance weights, beside the margin, on the same 15 cells
+    # and budgets as the margin screen: measured in 0.2.0 as the arm pcpo_rate_pooled_cost, the update of this
+    # version's pcpo_rate (the same parameters, bit for bit).
     StudyPlan(
         "pooled_screen_from_scratch",
-        "PCPO rate from scratch with the cost gradient pooled over the last 4 rollouts (pcpo_rate_pooled_cost), on the "
-        "margin screen's 8 cells",
+        "PCPO rate from scratch with the cost gradient pooled over the last 4 rollouts (0.2.0's pcpo_rate_pooled_cost, "
+        "this version's pcpo_rate), on the margin screen's 8 cells",
         f"{_UPDATE_DEFAULT}/pooled_cost/from_scratch",
-        _screen_stages(_SCREEN_FROM_SCRATCH, "pcpo_rate_pooled_cost"),
+        _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
     ),
     StudyPlan(
         "pooled_screen_cost_measure",
         "PCPO rate from scratch with the pooled cost gradient on the margin screen's 5 cost-measure cells, 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/cost_measure",
-        _screen_stages(_SCREEN_COST_MEASURE, "pcpo_rate_pooled_cost"),
+        _SCREEN_COST_MEASURE,
     ),
     StudyPlan(
         "pooled_screen_robustness",
         "PCPO rate from scratch on HopperLongLeg with the pooled cost gradient, seeds 1 and 2 (the margin screen's), "
         "250k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/robustness",
-        _screen_stages(_SCREEN_ROBUSTNESS, "pcpo_rate_pooled_cost"),
+        _SCREEN_ROBUSTNESS,
         eval_episodes=10,
     ),
     # The pooled cost gradient on binding cells beyond the screen's (kept cells of the update that projects every
@@ -571,13 +578,13 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the pooled cost gradient on 2 more cost-measure cells (HopperLongLeg seed 2, "
         "HopperShortLeg seed 1), 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_cost_measure",
-        _screen_stages(_REST_COST_MEASURE[:2], "pcpo_rate_pooled_cost"),
+        _REST_COST_MEASURE[:2],
     ),
     StudyPlan(
         "pooled_rest_robustness",
         "PCPO rate from scratch on HopperLongLeg with the pooled cost gradient, seeds 0 and 3, 250k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_robustness",
-        _screen_stages(_REST_ROBUSTNESS, "pcpo_rate_pooled_cost"),
+        _REST_ROBUSTNESS,
         eval_episodes=10,
     ),
     StudyPlan(
@@ -585,14 +592,14 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the pooled cost gradient on the cost-measure study's Walker2dLongLeg seeds 1 and 2, "
         "150k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_walker_cost_measure",
-        _screen_stages(_REST_COST_MEASURE[2:], "pcpo_rate_pooled_cost"),
+        _REST_COST_MEASURE[2:],
     ),
     StudyPlan(
         "pooled_rest_from_scratch",
         "PCPO rate from scratch with the pooled cost gradient on the 4 from-scratch cells beyond the screen's "
         "(HalfCheetahLongLeg seed 0, HalfCheetahShortLeg seeds 0 and 2, Walker2dLongLeg seed 0), 300k steps",
         f"{_UPDATE_DEFAULT}/pooled_cost/rest_from_scratch",
-        _screen_stages(_REST_FROM_SCRATCH, "pcpo_rate_pooled_cost"),
+        _REST_FROM_SCRATCH,
         eval_freq=25_000,
     ),
     # The default update (one standard error of margin) on the 10 binding cells beyond the screen's, so that it is
@@ -624,7 +631,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "PCPO rate from scratch with the pooled cost gradient and no margin on the margin screen's 5 cost-measure "
         "cells, 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_no_margin/cost_measure",
-        _screen_stages(_SCREEN_COST_MEASURE, "pcpo_rate_pooled_cost"),
+        _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=0",),
     ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,

@@ -1,5 +1,6 @@
 import copy
 import math
+from collections import deque
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -36,6 +37,7 @@ from sb3_grcpo.common.projection import (
     constrained_step,
     cross_fitted_product,
     halves_mean,
+    pooled_mean,
     predicted_violation,
     solve_fisher_system,
 )
@@ -50,6 +52,12 @@ from sb3_grcpo.common.source import (
 
 SelfPCPO = TypeVar("SelfPCPO", bound="PCPO")
 
+#: K, how many rollouts the cost gradient pools (the current one included) in the cross-fitted update of an absolute
+#: limit (:func:`cost_gradient_rollouts`), and the base of their weights ``decay ** age``: CPO's original code's
+#: ``batch_aggregate_n`` with weights ``0.5 ** age``.
+POOLED_COST_ROLLOUTS = 4
+POOLED_COST_DECAY = 0.5
+
 
 class SurrogateBatch(NamedTuple):
     """One rollout as the surrogates read it: the samples, their actions, the (normalised) reward advantages,
@@ -60,6 +68,18 @@ class SurrogateBatch(NamedTuple):
     advantages: th.Tensor
     cost_advantages: th.Tensor
     old_distribution: Any
+
+
+class PastRollout(NamedTuple):
+    """What a rollout leaves for the pooled cost gradient of later updates: its observations and actions, the
+    log-probabilities of the policy that collected them, its centred cost advantages, and the mask of its half A
+    (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    log_prob: th.Tensor
+    cost_advantages: th.Tensor
+    in_a: th.Tensor
 
 
 class HalfGradients(NamedTuple):
@@ -115,6 +135,19 @@ def default_confidence_sigmas(projection_estimate: str, absolute_limit: bool) ->
     return 1.0 if projection_estimate == "cross_fit" and absolute_limit else 0.0
 
 
+def cost_gradient_rollouts(projection_estimate: str, absolute_limit: bool) -> int:
+    """
+    K, how many rollouts the cost gradient a pools, the current one included: :data:`POOLED_COST_ROLLOUTS` for an
+    absolute limit with the cross-fitted estimates (beside the default margin, whose corrections a single rollout's
+    cost gradient, mostly noise at 2,048 samples, does not land), 1 in the papers' form (``"in_sample"``) and for a
+    relative limit (GRPCPO's).
+
+    :param projection_estimate: "cross_fit" or "in_sample"
+    :param absolute_limit: whether the limit is absolute (PCPO's ``cost_limit``) rather than relative
+    """
+    return POOLED_COST_ROLLOUTS if projection_estimate == "cross_fit" and absolute_limit else 1
+
+
 def line_search_accepts(
     kl: float,
     kl_bound: float,
@@ -168,6 +201,16 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
       transition to the next episode's first state (the cost process goes on), not as a free end.
     - ``"episode"`` (the papers' form): J_c, the mean undiscounted episode cost of the episodes that finished in
       the rollout, ``J_c <= cost_limit``. A policy can meet it by ending its episodes sooner.
+
+    The cost gradient a: cross-fitted with an absolute limit (the default), a is pooled over the last
+    :data:`POOLED_COST_ROLLOUTS` rollouts (:func:`cost_gradient_rollouts`, :meth:`pool_cost_gradient`), as CPO's
+    original code pools it: the mean, with weights ``0.5 ** age``, of the current rollout's gradient and those of the
+    rollouts before it, each the gradient of its importance-weighted cost surrogate at the current policy,
+    ``mean(A_C * pi_theta(a|s) / pi_k(a|s))`` with ``pi_k`` the policy that collected it and ``A_C`` its centred cost
+    advantages. Each half of the cross-fitted estimates pools the same half of every rollout, so the halves stay
+    independent. The reward gradient
+    g, the measured cost, the margin and the Fisher metric are the current rollout's. In the papers' form and for
+    GRPCPO's relative limit a is the current rollout's alone. The pool is saved with the model.
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
     is put on the same scale: ``b = (J_c - d) / T`` with T the mean episode length for "episode",
@@ -372,6 +415,8 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         self.normalize_advantage = normalize_advantage
         self._init_cost_accounting()
         self._n_rejected_updates = 0
+        self.cost_gradient_rollouts = cost_gradient_rollouts(projection_estimate, self.uses_cost_limit)
+        self._past_rollouts: deque[PastRollout] = deque(maxlen=self.cost_gradient_rollouts - 1)
         if _init_setup_model:
             self._setup_model()
             if source_model is not None:
@@ -579,13 +624,58 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
             halves=halves,
         )
 
+    def pool_cost_gradient(self, terms: PolicyGradients) -> PolicyGradients:
+        """
+        The update's gradients with the cost gradient pooled over the last :attr:`cost_gradient_rollouts` rollouts,
+        then the current rollout kept for the next updates. Each half's a is the
+        :func:`~sb3_grcpo.common.projection.pooled_mean` of the current rollout's half and, at the current policy,
+        the importance-weighted cost-surrogate gradients of the same half of each earlier rollout; a is the halves'
+        mean. g, the Fisher-vector product and the batch stay the current rollout's. With one rollout (K = 1: the
+        papers' form, GRPCPO), ``terms`` itself.
+
+        :param terms: the current rollout's gradients (:meth:`policy_gradients`, cross-fitted when K > 1)
+        """
+        halves = terms.halves
+        if self.cost_gradient_rollouts == 1 or halves is None:
+            return terms
+        pooled = terms
+        if self._past_rollouts:
+            past = [self._past_cost_gradients(rollout, terms.actor_params) for rollout in reversed(self._past_rollouts)]
+            a_a = pooled_mean([halves.a_a, *(grads[0] for grads in past)], POOLED_COST_DECAY)
+            a_b = pooled_mean([halves.a_b, *(grads[1] for grads in past)], POOLED_COST_DECAY)
+            pooled = terms._replace(a=halves_mean(a_a, a_b, halves.share_a), halves=halves._replace(a_a=a_a, a_b=a_b))
+        batch = terms.batch
+        data = batch.data
+        in_a = cross_fit_halves(data.positions, self.n_steps, self.n_envs)
+        # copies: the buffer's tensors can share memory with its arrays, which the next rollout overwrites
+        self._past_rollouts.append(
+            PastRollout(
+                data.observations.clone(),
+                batch.actions.clone(),
+                data.old_log_prob.clone(),
+                batch.cost_advantages.detach().clone(),
+                in_a,
+            )
+        )
+        return pooled
+
+    def _past_cost_gradients(self, past: PastRollout, actor_params: list[nn.Parameter]) -> tuple[th.Tensor, th.Tensor]:
+        """The gradients at the current policy of one earlier rollout's importance-weighted cost surrogate,
+        ``mean(A_C * pi_theta(a|s) / pi_k(a|s))``, on its half A and its half B."""
+        distribution = self.policy.get_distribution(past.observations)
+        terms = past.cost_advantages * th.exp(distribution.log_prob(past.actions) - past.log_prob)
+        return (
+            flat_grad(terms[past.in_a].mean(), actor_params, retain_graph=True),
+            flat_grad(terms[~past.in_a].mean(), actor_params),
+        )
+
     def train(self) -> None:
         """One PCPO update on the collected rollout: TRPO step, projection, backtracking, critics."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
 
         data: CostRolloutBufferSamples = next(self.rollout_buffer.get(batch_size=None))
-        terms = self.policy_gradients(data)
+        terms = self.pool_cost_gradient(self.policy_gradients(data))
         g, a, hvp = terms.g, terms.a, terms.hvp
 
         measurement = self.cost_measurement()
