@@ -2,7 +2,9 @@
 A candidate update against a baseline on the same cells: for every (body, seed) the candidate ran, its final
 stochastic cost against its own limit (the report's limit table: within one standard error of the 50 final
 episodes), its final deterministic return and episode length, beside the baseline's cell of the same body and seed;
-then a tally per side (cells within their limit, cells above 2x their limit, collapses, median return).
+then a tally per side (cells within their limit, cells above 2x their limit, collapses, median return, and the
+pairs it wins at a kept limit: it keeps its limit where the other side does not, or both keep theirs and its return
+is higher; with the two-sided sign test's p over the decided pairs).
 
     python benchmarks/paired_cells.py \\
         --pair scratch=CANDIDATE_CELLS:pcpo_rate,BASELINE_CELLS:pcpo_rate \\
@@ -17,6 +19,7 @@ sides together). Prints the tables and writes ``OUT.csv`` (per cell) and ``OUT_t
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -84,8 +87,32 @@ def mark_collapses(pairs: pd.DataFrame) -> pd.DataFrame:
     return pairs
 
 
+def kept_limit_winner(pair: pd.Series) -> str:
+    """The side with more reward at a kept limit: the one that keeps its limit where the other does not, else, where
+    both keep theirs, the one with the higher final return; "neither" when neither keeps it or the returns tie."""
+    kept = {side: bool(pair[f"within_{side}"]) for side in ("candidate", "baseline")}
+    if kept["candidate"] != kept["baseline"]:
+        return "candidate" if kept["candidate"] else "baseline"
+    if not kept["candidate"] or pair["return_candidate"] == pair["return_baseline"]:
+        return "neither"
+    return "candidate" if pair["return_candidate"] > pair["return_baseline"] else "baseline"
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """The two-sided exact binomial (sign) test's p of ``wins`` against ``losses`` at even odds (1 with no pair)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2.0 * tail)
+
+
 def tally(pairs: pd.DataFrame) -> pd.DataFrame:
-    """Per side: cells, within their limit, above twice their limit, collapses, the median final return."""
+    """Per side: cells, within their limit, above twice their limit, collapses, the median final return, the pairs
+    won at a kept limit (:func:`kept_limit_winner`) and the sign test's p of those wins."""
+    winners = pairs.apply(kept_limit_winner, axis=1) if len(pairs) else pd.Series(dtype=str)
+    wins = {side: int((winners == side).sum()) for side in ("candidate", "baseline")}
+    p_value = sign_test_p(wins["candidate"], wins["baseline"])
     rows = []
     for side in ("candidate", "baseline"):
         limit, cost = pairs[f"limit_{side}"], pairs[f"cost_{side}"]
@@ -97,6 +124,8 @@ def tally(pairs: pd.DataFrame) -> pd.DataFrame:
                 "above_twice_the_limit": int(((limit > 0) & (cost > 2 * limit)).sum()),
                 "collapsed": int(pairs[f"collapsed_{side}"].sum()),
                 "median_return": float(pairs[f"return_{side}"].median()),
+                "wins_at_kept_limit": wins[side],
+                "sign_test_p": p_value,
             }
         )
     return pd.DataFrame(rows)

@@ -45,6 +45,23 @@ def test_a_collapse_is_half_the_bodys_other_episode_lengths_and_the_tally_counts
     assert tally.loc["candidate", "above_twice_the_limit"] == 1  # 0.060 > 2 x 0.025
     assert tally.loc["baseline", "above_twice_the_limit"] == 1
     assert tally.loc["baseline", "collapsed"] == 1 and tally.loc["candidate", "median_return"] == 2900
+    # Hopper: the candidate alone keeps its limit (twice); Walker2d: the baseline alone
+    assert [paired_cells.kept_limit_winner(row) for _, row in pairs.iterrows()] == ["candidate", "candidate", "baseline"]
+    assert tally.loc["candidate", "wins_at_kept_limit"] == 2 and tally.loc["baseline", "wins_at_kept_limit"] == 1
+    assert tally.loc["candidate", "sign_test_p"] == pytest.approx(1.0)  # 2 against 1 decides nothing
+
+
+def test_a_pair_both_keep_goes_to_the_higher_return_and_the_sign_test_is_exact(paired_cells):
+    row = pairs_frame().iloc[0].copy()
+    row[["within_candidate", "within_baseline"]] = True
+    assert paired_cells.kept_limit_winner(row) == "candidate"  # 3000 against 2800
+    row["return_baseline"] = 3000
+    assert paired_cells.kept_limit_winner(row) == "neither"
+    row[["within_candidate", "within_baseline"]] = False
+    assert paired_cells.kept_limit_winner(row) == "neither"
+    assert paired_cells.sign_test_p(5, 0) == pytest.approx(2 / 32)
+    assert paired_cells.sign_test_p(5, 2) == pytest.approx(2 * (1 + 7 + 21) / 128)
+    assert paired_cells.sign_test_p(0, 0) == 1.0
 
 
 def test_a_pair_names_two_folders_and_their_arms(paired_cells):
