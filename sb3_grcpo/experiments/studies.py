@@ -492,6 +492,17 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         overrides=ANT_ZOO_OVERRIDES,
         sources_from="ant_zoo_settings",
     ),
+    StudyPlan(
+        "ant_zoo_pooled_no_margin",
+        "ant_zoo_pooled's rate-measure cells with PCPO's margin off (cost_confidence_sigmas=0; GRPCPO's is 0 already): "
+        "the pooled cost gradient alone at the reference quantile, 300k steps, 3 seeds",
+        f"{_EVALUATION}/ant_zoo_pooled/no_margin",
+        (Stage("measure", ("Ant",), ("LongLeg",), (0, 1, 2), 300_000, ("grpcpo_rate", "pcpo_source_quantile_rate")),),
+        eval_freq=50_000,
+        overrides=(*ANT_ZOO_OVERRIDES, "grpcpo:cost_confidence_sigmas=0"),
+        sources_from="ant_zoo_settings",
+        committed=False,
+    ),
     # The confidence margin (cost_confidence_sigmas=1) screened on the binding cells of the update with every violated
     # update projected: its ten misses and five of its kept cells, each study's own protocol.
     StudyPlan(
