@@ -129,3 +129,50 @@ def test_the_report_part_rebuilds_a_committed_report_byte_for_byte(tmp_path):
 def test_a_study_with_adopted_sources_snapshots_its_training_cells_only():
     assert study_plan("ant_zoo_default").snapshot_kinds == ("train",)
     assert set(study_plan("evaluation").snapshot_kinds) == {"source", "zero-shot", "train"}
+
+
+@pytest.mark.skipif(not IN_CHECKOUT, reason="not a checkout: the committed studies are not here")
+def test_a_study_whose_logs_went_to_history_keeps_its_numbers_and_the_commit_holds_the_logs():
+    from sb3_grcpo.experiments.studies import training_logs
+
+    dropped = [plan for plan in STUDY_PLANS.values() if plan.logs_at]
+    assert dropped
+    for plan in dropped:
+        snapshot = REPO / plan.snapshot_dir()
+        assert not training_logs(snapshot), plan.name
+        results = sorted(snapshot.glob("train/*/*/seed*/result.json"))
+        assert results and all((path.parent / "eval.csv.xz").is_file() for path in results), plan.name
+        tracked = subprocess.run(
+            ["git", "ls-tree", "-r", "--name-only", plan.logs_at, str(plan.snapshot_dir())],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.split()
+        held = [path for path in tracked if Path(path).name in ("train_episodes.csv.xz", "progress.csv.xz")]
+        assert len(held) == 2 * len(results), plan.name  # each cell's two logs, at the commit the plan names
+
+
+def test_dropping_logs_keeps_the_evaluations_and_a_report_without_them_names_the_commit(tmp_path, capsys):
+    from sb3_grcpo.experiments.studies import drop_training_logs, logs_needed, training_logs
+
+    plan = StudyPlan("logged", "a study", "out", (Stage("compare", ("Hopper",), ("LongLeg",), (0,), 1000),), logs_at="abc1234")
+    cell = tmp_path / "cells/train/HopperLongLeg-v4/ppo/seed0"
+    cell.mkdir(parents=True)
+    for name in ("eval.csv.xz", "train_episodes.csv.xz", "progress.csv.xz", "result.json"):
+        (cell / name).write_text("x")
+    assert logs_needed(plan, tmp_path) is None
+    assert [path.name for path in drop_training_logs(plan, tmp_path)] == ["progress.csv.xz", "train_episodes.csv.xz"]
+    assert sorted(path.name for path in cell.iterdir()) == ["eval.csv.xz", "result.json"]
+    assert not training_logs(tmp_path / "cells")
+    assert "git checkout abc1234 -- out/cells" in logs_needed(plan, tmp_path)
+    with pytest.raises(ValueError, match="keeps its training logs"):
+        drop_training_logs(study_plan("cost_measure_floor"), tmp_path)
+    with pytest.raises(ValueError, match="hex id"):
+        StudyPlan("bad", "a study", "out", plan.stages, logs_at="HEAD")
+    if IN_CHECKOUT:  # the committed study whose logs went to history: its report part says where they are
+        assert main(["study", "cost_measure", "--part", "report", "--out", str(tmp_path / "cost_measure")]) == 2
+        assert "no snapshot at" in capsys.readouterr().err  # a copy elsewhere: its snapshot is named first
+        shutil.copytree(REPO / study_plan("cost_measure").snapshot_dir(), tmp_path / "cost_measure/cells")
+        assert main(["study", "cost_measure", "--part", "report", "--out", str(tmp_path / "cost_measure")]) == 2
+        assert f"git checkout {study_plan('cost_measure').logs_at}" in capsys.readouterr().err

@@ -52,7 +52,16 @@ from sb3_grcpo.experiments.grid import run_grid, storage_spec
 from sb3_grcpo.experiments.manifest import MANIFEST_FILE, adopt_cells, check_manifest, read_manifest
 from sb3_grcpo.experiments.models import check_cell_budget
 from sb3_grcpo.experiments.run import quiet_warnings, run_cell
-from sb3_grcpo.experiments.studies import PARTS, STUDY_PLANS, StudyPlan, snapshot_cells, snapshot_of, study_plan
+from sb3_grcpo.experiments.studies import (
+    PARTS,
+    STUDY_PLANS,
+    StudyPlan,
+    drop_training_logs,
+    logs_needed,
+    snapshot_cells,
+    snapshot_of,
+    study_plan,
+)
 
 #: The pipeline's defaults: measured to finish in about 15 min on 2 busy cores (see the README).
 PIPELINE_SOURCE_BUDGET = 150_000
@@ -219,7 +228,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("name", nargs="?", default=None, help="the study (sb3-grcpo study --list names them)")
     p.add_argument("--list", action="store_true", help="list the studies and exit (also without a name)")
-    p.add_argument("--part", choices=PARTS, default="all", help="all (default), snapshot (then the reports) or report")
+    p.add_argument(
+        "--part",
+        choices=PARTS,
+        default="all",
+        help="all (default), snapshot (then the reports), report, or drop-logs (a study with logs_at: its snapshot's "
+        "training logs removed, the commit it names holds them)",
+    )
     p.add_argument("--workers", type=int, default=1, help="local Optuna worker processes per stage; default 1")
     p.add_argument(
         "--seeds", nargs="+", type=int, default=None, help="the seeds of every training stage; default: each stage's own"
@@ -494,6 +509,14 @@ def cmd_study_plan(args: argparse.Namespace) -> StudyPlan | None:
         )
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}.")
+    if args.part == "drop-logs":
+        removed = [] if args.dry_run else drop_training_logs(plan, args.out)
+        verb = "would remove the training logs of" if args.dry_run else f"removed {len(removed)} training logs from"
+        print(f"[{plan.name}] {verb} {plan.snapshot_dir(args.out)} (kept at commit {plan.logs_at})", flush=True)
+        return plan
+    # (the other parts write the snapshot first, from a results folder that holds the logs)
+    if args.part == "report" and not args.dry_run and (why := logs_needed(plan, args.out)) is not None:
+        raise FileNotFoundError(f"[{plan.name}] the reports cannot be rebuilt: {why}.")
     for kind, argv in _study_steps(plan, args):
         if args.dry_run:
             text = {"snapshot": f"snapshot {argv[0]} -> {argv[1]}"}.get(kind, f"{kind} -> {argv[-1]}")

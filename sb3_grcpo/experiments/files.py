@@ -23,6 +23,9 @@ EVAL_FILE = "eval.csv"
 TRAIN_EPISODES_FILE = "train_episodes.csv"
 #: A cell's CSV files, which a committed snapshot stores xz-compressed.
 CELL_CSV_FILES = (EVAL_FILE, TRAIN_EPISODES_FILE, PROGRESS_FILE)
+#: A training cell's logs of its training (beside its evaluations): what a study whose cells a later study remade keeps
+#: in the repository's history only (:attr:`~sb3_grcpo.experiments.studies.StudyPlan.logs_at`).
+TRAINING_LOG_FILES = (TRAIN_EPISODES_FILE, PROGRESS_FILE)
 #: The suffix of a compressed CSV file (``eval.csv.xz``), which pandas reads as it is.
 COMPRESSED_SUFFIX = ".xz"
 

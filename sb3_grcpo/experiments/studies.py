@@ -27,13 +27,21 @@ from sb3_grcpo.common.source import VEC_NORMALIZE_FILE
 from sb3_grcpo.experiments.arms import ARMS, STUDIES
 from sb3_grcpo.experiments.cells import CELL_KINDS, MODEL_FILE, RESULT_FILE
 from sb3_grcpo.experiments.config import check_robots, check_variants, parse_overrides
-from sb3_grcpo.experiments.files import CELL_CSV_FILES, compact_json, copy_compressed, write_bytes_atomic
+from sb3_grcpo.experiments.files import (
+    CELL_CSV_FILES,
+    COMPRESSED_SUFFIX,
+    TRAINING_LOG_FILES,
+    compact_json,
+    copy_compressed,
+    write_bytes_atomic,
+)
 from sb3_grcpo.experiments.manifest import MANIFEST_FILE
 
 #: The runner commands a stage can be: the PPO sources, their zero-shot evaluation, and the arm lists.
 STAGE_COMMANDS: tuple[str, ...] = ("source", "zero-shot", *STUDIES)
-#: What ``--part`` starts at: everything, the snapshot (then the reports), or the reports alone.
-PARTS: tuple[str, ...] = ("all", "snapshot", "report")
+#: What ``--part`` starts at: everything, the snapshot (then the reports), or the reports alone; or "drop-logs", which
+#: removes the training logs of a study with :attr:`StudyPlan.logs_at` from its snapshot.
+PARTS: tuple[str, ...] = ("all", "snapshot", "report", "drop-logs")
 #: The kinds of :class:`Extra` report.
 EXTRA_KINDS: tuple[str, ...] = ("activity", "enforcement_tally")
 
@@ -179,6 +187,11 @@ class StudyPlan:
     :param extras: the reports written after them
     :param committed: whether its snapshot and reports are committed under :attr:`output`; False for a study whose
         cells have not been run yet (its results page says so, and how its tables will be made)
+    :param logs_at: "" while its snapshot holds its training cells' logs (:data:`~sb3_grcpo.experiments.files.\
+TRAINING_LOG_FILES`); else the commit whose tree still holds them. A study whose cells a later study remade keeps its
+        reports and its cells' ``result.json`` and ``eval.csv.xz`` in the tree and its training logs in the
+        repository's history, so that the committed results stay small (``--part drop-logs`` removes them; its reports,
+        made with them, are not rebuilt without them)
     """
 
     name: str
@@ -195,8 +208,11 @@ class StudyPlan:
     reports: tuple[Report, ...] = (Report(),)
     extras: tuple[Extra, ...] = ()
     committed: bool = True
+    logs_at: str = ""
 
     def __post_init__(self) -> None:
+        if self.logs_at and not (7 <= len(self.logs_at) <= 40 and all(c in "0123456789abcdef" for c in self.logs_at)):
+            raise ValueError(f"Study {self.name!r}: logs_at must be a commit's hex id, got {self.logs_at!r}.")
         if not self.results_dir:
             object.__setattr__(self, "results_dir", f"runs/{self.name}")
         parse_overrides(list(self.overrides))
@@ -430,6 +446,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _COST_MEASURE_STAGES,
         sources_from="evaluation",
         reports=(Report("."),),
+        logs_at="706bb9f3e3c8",
     ),
     StudyPlan(
         "cost_measure_cross_fit",
@@ -714,6 +731,48 @@ def snapshot_of(plan: StudyPlan, study: str | None, out: str | Path | None = Non
     :param out: ``plan``'s output folder in place of :attr:`StudyPlan.output`
     """
     return plan.snapshot_dir(out) if study is None else study_plan(study).snapshot_dir()
+
+
+def training_logs(snapshot: str | Path) -> list[Path]:
+    """The training logs (:data:`~sb3_grcpo.experiments.files.TRAINING_LOG_FILES`, plain or compressed) of a
+    snapshot's training cells, sorted."""
+    names = {name for log in TRAINING_LOG_FILES for name in (log, f"{log}{COMPRESSED_SUFFIX}")}
+    return sorted(path for path in Path(snapshot).glob("train/*/*/seed*/*") if path.name in names)
+
+
+def drop_training_logs(plan: StudyPlan, out: str | Path | None = None) -> list[Path]:
+    """Remove the training logs of ``plan``'s snapshot (in ``out``, default its output folder), which its
+    :attr:`StudyPlan.logs_at` commit holds; the cells' ``result.json`` and ``eval.csv.xz`` stay.
+
+    :return: the files removed
+    :raises ValueError: when the plan names no such commit
+    """
+    if not plan.logs_at:
+        raise ValueError(
+            f"Study {plan.name!r} keeps its training logs (logs_at is empty): set logs_at to the commit that holds them "
+            "before they are dropped."
+        )
+    removed = training_logs(plan.snapshot_dir(out))
+    for path in removed:
+        path.unlink()
+    return removed
+
+
+def logs_needed(plan: StudyPlan, out: str | Path | None = None) -> str | None:
+    """Why ``plan``'s reports cannot be rebuilt: a snapshot they read (its own, in ``out``, or another study's) whose
+    training logs were dropped to the repository's history; None when every one holds its logs."""
+    named = [None, *(s for report in plan.reports for s in report.snapshots)]
+    named += [s.study for extra in plan.extras for s in extra.snapshots]
+    for study in dict.fromkeys(named):
+        owner = plan if study is None else study_plan(study)
+        snapshot = plan.snapshot_dir(out) if study is None else owner.snapshot_dir()
+        if owner.logs_at and owner.stages and snapshot.is_dir() and not training_logs(snapshot):
+            return (
+                f"the snapshot {snapshot} of study {owner.name!r} keeps no training logs: its reports were made with them, "
+                f"and the repository's history holds them at commit {owner.logs_at} (`git checkout {owner.logs_at} -- "
+                f"{owner.snapshot_dir()}` brings them back)"
+            )
+    return None
 
 
 def snapshot_cells(results_dir: str | Path, dest: str | Path, kinds: tuple[str, ...] = CELL_KINDS) -> list[Path]:
