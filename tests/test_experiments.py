@@ -629,6 +629,15 @@ def test_adopt_starts_a_folder_of_this_version_from_another_folders_sources(resu
     assert "already holds a run" in capsys.readouterr().err
     assert run_cli("adopt", "--from", str(tmp_path / "nothing"), "--results-dir", str(tmp_path / "other")) == 2
     assert "no source cells" in capsys.readouterr().err
+    # a constrained algorithm's override is the new folder's own; PPO's must be the sources'
+    ppo = [a for key, value in old_manifest["overrides"].get("ppo", {}).items() for a in ("--override", f"ppo:{key}={value}")]
+    tuned = tmp_path / "tuned"
+    assert run_cli("adopt", "--from", str(root), "--results-dir", str(tuned), *ppo, "--override", "pcpo:target_kl=0.02") == 0
+    manifest = json.loads((tuned / "manifest.json").read_text())
+    assert manifest["overrides"] == {**old_manifest["overrides"], "pcpo": {"target_kl": "0.02"}}
+    other = tmp_path / "other_ppo"
+    assert run_cli("adopt", "--from", str(root), "--results-dir", str(other), "--override", "ppo:n_epochs=3") == 2
+    assert "trained with PPO's overrides" in capsys.readouterr().err
 
 
 def test_a_study_snapshot_keeps_every_finished_cells_small_files_and_reports_from_them(results, tmp_path, capsys):

@@ -208,6 +208,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--from", dest="adopt_from", required=True, metavar="DIR", help="the results folder of the sources")
     p.add_argument("--results-dir", required=True, help="the new results folder (must not hold a run)")
+    p.add_argument(
+        "--override",
+        action="append",
+        default=None,
+        metavar="[ALGO:]KEY=VALUE",
+        help="the new folder's overrides, as its commands will give them: PPO's must be the sources', the others' are "
+        "added to the folder's",
+    )
 
     p = sub.add_parser(
         "export-source",
@@ -400,7 +408,8 @@ def cmd_report(args: argparse.Namespace, experiment: Experiment | None = None) -
 
 def cmd_adopt(args: argparse.Namespace) -> Path:
     """``sb3-grcpo adopt``: :func:`~sb3_grcpo.experiments.manifest.adopt_cells`."""
-    adopt_cells(Path(args.adopt_from), Path(args.results_dir))
+    overrides = None if args.override is None else parse_overrides(args.override)
+    adopt_cells(Path(args.adopt_from), Path(args.results_dir), overrides)
     print(f"[adopt] {args.results_dir}: the sources of {args.adopt_from}", flush=True)
     return Path(args.results_dir)
 
@@ -450,7 +459,17 @@ def _study_steps(plan: StudyPlan, args: argparse.Namespace) -> list[tuple[str, l
     if plan.stages and args.part == "all":
         if plan.sources_from is not None and read_manifest(results) is None:
             steps.append(
-                ("adopt", ["adopt", "--from", str(snapshot_of(plan, plan.sources_from)), "--results-dir", str(results)])
+                (
+                    "adopt",
+                    [
+                        "adopt",
+                        "--from",
+                        str(snapshot_of(plan, plan.sources_from)),
+                        "--results-dir",
+                        str(results),
+                        *(item for override in plan.overrides for item in ("--override", override)),
+                    ],
+                )
             )
         protocol = plan.protocol(results, args.workers, args.storage)
         steps += [("stage", [*stage.argv(args.seeds), *protocol]) for stage in plan.stages]

@@ -134,16 +134,20 @@ def check_manifest(experiment: Experiment, budget_group: str | None, write: bool
 ADOPTABLE_KINDS = ("source", "zero-shot")
 
 
-def adopt_cells(old_root: Path, new_root: Path) -> dict[str, Any]:
+def adopt_cells(old_root: Path, new_root: Path, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Start ``new_root`` from the source and zero-shot cells of ``old_root``, so that they are not trained again.
 
     The cells are copied, and the new manifest keeps the old one's protocol and overrides (the sources were trained
     with them), the source budget, and this version and commit: the training cells made there are this version's.
+    ``overrides`` of the algorithms other than PPO, which the sources do not depend on, are added to the folder's.
 
     :param old_root: a results folder with a manifest and source cells
     :param new_root: a folder without a manifest or cells (created)
+    :param overrides: the new folder's overrides (:func:`~sb3_grcpo.experiments.config.parse_overrides`); PPO's must
+        be the old folder's
     :return: the new manifest
-    :raises ValueError: when ``old_root`` has no manifest or no source cells, or ``new_root`` already holds a run
+    :raises ValueError: when ``old_root`` has no manifest or no source cells, ``new_root`` already holds a run, or
+        PPO's overrides differ from those the sources were trained with
     """
     old_root, new_root = Path(old_root), Path(new_root)
     manifest = read_manifest(old_root)
@@ -156,6 +160,14 @@ def adopt_cells(old_root: Path, new_root: Path) -> dict[str, Any]:
             shutil.copytree(old_root / kind, new_root / kind, ignore=shutil.ignore_patterns(LOCK_FILE))
     budgets = {group: budget for group, budget in manifest.get("budgets", {}).items() if group == "source"}
     kept = {key: value for key, value in manifest.items() if key not in ("update_defaults", *UNCOMPARED_SETTINGS)}
+    given = {algo: {k: repr(v) for k, v in sorted(kv.items())} for algo, kv in sorted((overrides or {}).items()) if kv}
+    if overrides is not None and given.get("ppo", {}) != kept.get("overrides", {}).get("ppo", {}):
+        raise ValueError(
+            f"{old_root}'s sources were trained with PPO's overrides {kept.get('overrides', {}).get('ppo', {})}, not "
+            f"{given.get('ppo', {})}: give theirs, or train new sources."
+        )
+    merged = {**kept.get("overrides", {}), **{algo: kv for algo, kv in given.items() if algo != "ppo"}}
+    kept["overrides"] = dict(sorted(merged.items()))
     adopted = {**kept, "version": __version__, "commit": package_commit(), "budgets": budgets}
     write_json(new_root / MANIFEST_FILE, adopted)
     return adopted
