@@ -518,7 +518,6 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         eval_freq=50_000,
         overrides=(*ANT_ZOO_OVERRIDES, "grpcpo:cost_confidence_sigmas=0"),
         sources_from="ant_zoo_settings",
-        committed=False,
     ),
     # The confidence margin (cost_confidence_sigmas=1) screened on the binding cells of the update with every violated
     # update projected: its ten misses and five of its kept cells, each study's own protocol.
