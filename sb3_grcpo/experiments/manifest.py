@@ -51,15 +51,18 @@ def package_commit() -> str | None:
     return f"{commit}+dirty" if status else commit
 
 
+def recorded_overrides(overrides: dict[str, dict[str, Any]]) -> dict[str, dict[str, str]]:
+    """Overrides as a manifest records them: per algorithm with any, each value's ``repr``, sorted."""
+    return {algo: {k: repr(v) for k, v in sorted(kv.items())} for algo, kv in sorted(overrides.items()) if kv}
+
+
 def compatibility_settings(experiment: Experiment) -> dict[str, Any]:
     """The settings a results folder's cells share (everything but the budgets)."""
     return {
         "package": "sb3-grcpo",
         "version": __version__,
         "env_version": ENV_VERSION,
-        "overrides": {
-            algo: {k: repr(v) for k, v in sorted(kv.items())} for algo, kv in sorted(experiment.overrides.items()) if kv
-        },
+        "overrides": recorded_overrides(experiment.overrides),
         "eval_freq": experiment.eval_freq,
         "eval_episodes": experiment.eval_episodes,
         "final_eval_episodes": experiment.final_eval_episodes,
@@ -160,7 +163,7 @@ def adopt_cells(old_root: Path, new_root: Path, overrides: dict[str, dict[str, A
             shutil.copytree(old_root / kind, new_root / kind, ignore=shutil.ignore_patterns(LOCK_FILE))
     budgets = {group: budget for group, budget in manifest.get("budgets", {}).items() if group == "source"}
     kept = {key: value for key, value in manifest.items() if key not in ("update_defaults", *UNCOMPARED_SETTINGS)}
-    given = {algo: {k: repr(v) for k, v in sorted(kv.items())} for algo, kv in sorted((overrides or {}).items()) if kv}
+    given = recorded_overrides(overrides or {})
     if overrides is not None and given.get("ppo", {}) != kept.get("overrides", {}).get("ppo", {}):
         raise ValueError(
             f"{old_root}'s sources were trained with PPO's overrides {kept.get('overrides', {}).get('ppo', {})}, not "

@@ -242,10 +242,14 @@ TRAINING_LOG_FILES`); else the commit whose tree still holds them. A study whose
         and zero-shot cells are those of the snapshot they came from), else every kind."""
         return ("train",) if self.sources_from else CELL_KINDS
 
+    def report_snapshots(self) -> list[str | None]:
+        """The snapshots its reports and extras read, each once: None for its own, else the study whose it is."""
+        named = [*(s for r in self.reports for s in r.snapshots), *(s.study for e in self.extras for s in e.snapshots)]
+        return list(dict.fromkeys(named))
+
     def references(self) -> list[str]:
         """The other studies this one reads: its sources' study and the snapshots of its reports and extras."""
-        named = [self.sources_from, *(s for r in self.reports for s in r.snapshots)]
-        named += [s.study for extra in self.extras for s in extra.snapshots]
+        named = [self.sources_from, *self.report_snapshots()]
         return [name for name in dict.fromkeys(named) if name is not None]
 
 
@@ -760,11 +764,8 @@ def drop_training_logs(plan: StudyPlan, out: str | Path | None = None) -> list[P
 def logs_needed(plan: StudyPlan, out: str | Path | None = None) -> str | None:
     """Why ``plan``'s reports cannot be rebuilt: a snapshot they read (its own, in ``out``, or another study's) whose
     training logs were dropped to the repository's history; None when every one holds its logs."""
-    named = [None, *(s for report in plan.reports for s in report.snapshots)]
-    named += [s.study for extra in plan.extras for s in extra.snapshots]
-    for study in dict.fromkeys(named):
-        owner = plan if study is None else study_plan(study)
-        snapshot = plan.snapshot_dir(out) if study is None else owner.snapshot_dir()
+    for study in dict.fromkeys([None, *plan.report_snapshots()]):
+        owner, snapshot = (plan if study is None else study_plan(study)), snapshot_of(plan, study, out)
         if owner.logs_at and owner.stages and snapshot.is_dir() and not training_logs(snapshot):
             return (
                 f"the snapshot {snapshot} of study {owner.name!r} keeps no training logs: its reports were made with them, "

@@ -83,14 +83,15 @@ class PastRollout(NamedTuple):
 
 
 class HalfGradients(NamedTuple):
-    """The surrogate gradients on each half of a rollout (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`), and
-    half A's share of the samples (g = share * g_A + (1 - share) * g_B, likewise a)."""
+    """The surrogate gradients on each half of a rollout (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`),
+    half A's share of the samples (g = share * g_A + (1 - share) * g_B, likewise a), and the mask of half A."""
 
     g_a: th.Tensor
     g_b: th.Tensor
     a_a: th.Tensor
     a_b: th.Tensor
     share_a: float
+    in_a: th.Tensor
 
 
 class PolicyGradients(NamedTuple):
@@ -208,9 +209,9 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     rollouts before it, each the gradient of its importance-weighted cost surrogate at the current policy,
     ``mean(A_C * pi_theta(a|s) / pi_k(a|s))`` with ``pi_k`` the policy that collected it and ``A_C`` its centred cost
     advantages. Each half of the cross-fitted estimates pools the same half of every rollout, so the halves stay
-    independent. The reward gradient
-    g, the measured cost, the margin and the Fisher metric are the current rollout's. In the papers' form and for
-    GRPCPO's relative limit a is the current rollout's alone. The pool is saved with the model.
+    independent. The reward gradient g, the measured cost, the margin and the Fisher metric are the current
+    rollout's. In the papers' form and for GRPCPO's relative limit a is the current rollout's alone. The pool is saved
+    with the model.
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
     is put on the same scale: ``b = (J_c - d) / T`` with T the mean episode length for "episode",
@@ -611,7 +612,7 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
                 for terms in (reward_terms, cost_terms)
                 for mask in (in_a, ~in_a)
             ]
-            halves = HalfGradients(*half_gradients, share_a=share_a)
+            halves = HalfGradients(*half_gradients, share_a=share_a, in_a=in_a)
             g = share_a * halves.g_a + (1.0 - share_a) * halves.g_b
             a = share_a * halves.a_a + (1.0 - share_a) * halves.a_b
         return PolicyGradients(
@@ -645,16 +646,14 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
             a_b = pooled_mean([halves.a_b, *(grads[1] for grads in past)], POOLED_COST_DECAY)
             pooled = terms._replace(a=halves_mean(a_a, a_b, halves.share_a), halves=halves._replace(a_a=a_a, a_b=a_b))
         batch = terms.batch
-        data = batch.data
-        in_a = cross_fit_halves(data.positions, self.n_steps, self.n_envs)
         # copies: the buffer's tensors can share memory with its arrays, which the next rollout overwrites
         self._past_rollouts.append(
             PastRollout(
-                data.observations.clone(),
+                batch.data.observations.clone(),
                 batch.actions.clone(),
-                data.old_log_prob.clone(),
+                batch.data.old_log_prob.clone(),
                 batch.cost_advantages.detach().clone(),
-                in_a,
+                halves.in_a,
             )
         )
         return pooled
