@@ -616,7 +616,8 @@ def test_the_pool_is_saved_and_a_loaded_model_pools_as_the_saved_one_would(tmp_p
     loaded = PCPO.load(tmp_path / "pcpo", env=make_env(n_envs=2))
     assert len(loaded._past_rollouts) == 3
     for kept, restored in zip(model._past_rollouts, loaded._past_rollouts, strict=True):
-        assert all(th.equal(x, y) for x, y in zip(kept, restored, strict=True))
+        assert all(th.equal(x, y) for x, y in zip(kept[:-1], restored[:-1], strict=True))
+        assert kept.cost_units == restored.cost_units and kept.cost_units
     data = _rollout(model)
     a_saved = model.pool_cost_gradient(model.policy_gradients(data)).a
     a_loaded = loaded.pool_cost_gradient(loaded.policy_gradients(data)).a

@@ -664,6 +664,50 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=0",),
     ),
+    # The margin's standard error pooled over the rollouts the cost gradient pools (0.4.0), on the 8 binding cells
+    # 0.3.0's update misses or collapses on, and on the zoo-settings AntLongLeg comparison where its margin misfires.
+    StudyPlan(
+        "pooled_error_screen_from_scratch",
+        "PCPO rate from scratch with the margin's standard error pooled over 4 rollouts, on the 4 from-scratch cells "
+        "0.3.0's update misses or collapses on (HalfCheetahLongLeg seeds 0 and 2, Walker2dShortLeg seeds 0 and 1), "
+        "300k steps",
+        f"{_UPDATE_DEFAULT}/pooled_error/from_scratch",
+        (
+            Stage("compare", ("HalfCheetah",), ("LongLeg",), (0, 2), 300_000, ("pcpo_rate",)),
+            Stage("compare", ("Walker2d",), ("ShortLeg",), (0, 1), 300_000, ("pcpo_rate",)),
+        ),
+        eval_freq=25_000,
+        committed=False,
+    ),
+    StudyPlan(
+        "pooled_error_screen_cost_measure",
+        "PCPO rate from scratch with the pooled standard error on the 2 cost-measure cells 0.3.0's update misses or "
+        "collapses on (HopperLongLeg seeds 0 and 2), 150k steps",
+        f"{_UPDATE_DEFAULT}/pooled_error/cost_measure",
+        (Stage("measure", ("Hopper",), ("LongLeg",), (0, 2), 150_000, ("pcpo_rate",)),),
+        committed=False,
+    ),
+    StudyPlan(
+        "pooled_error_screen_robustness",
+        "PCPO rate from scratch on HopperLongLeg with the pooled standard error, seeds 0 and 3 (0.3.0's collapses), "
+        "250k steps",
+        f"{_UPDATE_DEFAULT}/pooled_error/robustness",
+        _REST_ROBUSTNESS,
+        eval_episodes=10,
+        committed=False,
+    ),
+    StudyPlan(
+        "ant_zoo_pooled_error",
+        "The zoo-settings AntLongLeg comparison with the margin's standard error pooled over 4 rollouts (0.4.0's "
+        "update), from part 2e's source: GRPCPO and PCPO from the source at the reference quantile, each with both "
+        "measures, 300k steps, 3 seeds",
+        f"{_EVALUATION}/ant_zoo_pooled_error",
+        (_ANT_LONGLEG_MEASURE,),
+        eval_freq=50_000,
+        overrides=ANT_ZOO_OVERRIDES,
+        sources_from="ant_zoo_settings",
+        committed=False,
+    ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
     StudyPlan(
