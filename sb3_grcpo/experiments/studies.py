@@ -698,11 +698,11 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
     ),
     StudyPlan(
         "ant_zoo_pooled_error",
-        "The zoo-settings AntLongLeg comparison with the margin's standard error pooled over 4 rollouts (0.4.0's "
-        "update), from part 2e's source: GRPCPO and PCPO from the source at the reference quantile, each with both "
-        "measures, 300k steps, 3 seeds",
+        "The zoo-settings AntLongLeg comparison's PCPO cells with the margin's standard error pooled over 4 rollouts "
+        "(0.4.0's update), from part 2e's source: PCPO from the source at the reference quantile with both measures, "
+        "300k steps, 3 seeds. GRPCPO pools no rollouts, so its update and cells are ant_zoo_pooled's",
         f"{_EVALUATION}/ant_zoo_pooled_error",
-        (_ANT_LONGLEG_MEASURE,),
+        (Stage("measure", ("Ant",), ("LongLeg",), (0, 1, 2), 300_000, ("pcpo_source_quantile_rate", "pcpo_source_quantile")),),
         eval_freq=50_000,
         overrides=ANT_ZOO_OVERRIDES,
         sources_from="ant_zoo_settings",
