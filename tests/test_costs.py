@@ -291,3 +291,73 @@ def test_the_pooled_rates_standard_error_matches_the_delta_method_and_the_spread
     se = np.mean([pooled_rate_standard_error(c, n) for c, n in zip(costs[:200], lengths[:200], strict=True)])
     spread = np.std(costs.sum(1) / lengths.sum(1))
     assert se == pytest.approx(spread, rel=0.1)
+
+
+def test_the_rate_standard_error_of_one_rollout_is_the_delta_methods_and_pools_dispersion_about_each_rollouts_rate():
+    from sb3_grcpo.common.costs import pooled_rate_standard_error, rate_standard_error
+
+    rng = np.random.default_rng(1)
+    lengths = rng.integers(5, 300, size=12)
+    costs = rng.binomial(lengths, 0.1).astype(float)
+    one = rate_standard_error([list(zip(costs, lengths, strict=True))])
+    assert one == pytest.approx(pooled_rate_standard_error(costs, lengths), rel=1e-12)
+    # known answer over two rollouts: (1, 2), (3, 2) at rate 1 and (0, 4), (4, 4) at rate 0.5; residuals -1, 1, -2, 2;
+    # n = 4 segments in m = 2 rollouts: v = 4 / 2 * 10 / 12, se of the first (4 steps) = sqrt(v / 4)
+    pooled = rate_standard_error([[(1.0, 2), (3.0, 2)], [(0.0, 4), (4.0, 4)]])
+    assert pooled == pytest.approx(math.sqrt(4 / 2 * 10 / 12 / 4))
+    # residuals are taken about each rollout's own rate: a past rollout at another rate with no spread adds none
+    shifted = rate_standard_error([[(1.0, 2), (3.0, 2)], [(10.0, 5), (10.0, 5)]])
+    assert shifted == pytest.approx(math.sqrt(4 / 2 * 2 / 14 / 4))
+    # nan where no dispersion can be measured
+    assert math.isnan(rate_standard_error([[(1.0, 2)]]))
+    assert math.isnan(rate_standard_error([[(1.0, 2)], [(2.0, 3)]]))
+    assert math.isnan(rate_standard_error([[], [(1.0, 2), (2.0, 3)]]))
+    assert math.isnan(rate_standard_error([]))
+    # a past rollout resolves the current one's: with one segment the current one alone has none
+    assert not math.isnan(rate_standard_error([[(1.0, 2)], [(1.0, 2), (3.0, 2)]]))
+
+
+def test_pooling_over_four_rollouts_resolves_the_rate_standard_error_of_a_rollout_of_few_segments():
+    from sb3_grcpo.common.costs import rate_standard_error
+
+    # rollouts of 3 segments (a body whose episodes run ~700 of a 2,048-step rollout's steps), the same policy
+    rng = np.random.default_rng(2)
+
+    def rollout() -> list[tuple[float, int]]:
+        lengths = rng.integers(400, 1000, size=3)
+        return list(zip(rng.binomial(lengths, 0.03).astype(float), lengths, strict=True))
+
+    draws = [[rollout() for _ in range(4)] for _ in range(3000)]
+    alone = np.array([rate_standard_error(draw[:1]) for draw in draws])
+    pooled = np.array([rate_standard_error(draw) for draw in draws])
+    true_spread = np.std([sum(c for c, _ in draw[0]) / sum(n for _, n in draw[0]) for draw in draws])
+    # both are centred near the true error; pooled over 4 rollouts it varies far less from rollout to rollout
+    assert np.mean(pooled) == pytest.approx(true_spread, rel=0.15)
+    assert np.mean(alone) == pytest.approx(true_spread, rel=0.25)
+    assert np.std(pooled) < 0.7 * np.std(alone)
+
+
+def test_the_mean_standard_error_pools_variance_about_each_rollouts_mean():
+    from sb3_grcpo.common.costs import mean_standard_error
+
+    values = [2.0, 5.0, 11.0]
+    assert mean_standard_error([values]) == pytest.approx(np.std(values, ddof=1) / math.sqrt(3))
+    # (2, 4) about 3 and (10, 14) about 12: squares 2 + 8 = 10 over n - m = 2; se of the first (2 values)
+    assert mean_standard_error([[2.0, 4.0], [10.0, 14.0]]) == pytest.approx(math.sqrt(10 / 2 / 2))
+    assert math.isnan(mean_standard_error([[3.0]]))
+    assert math.isnan(mean_standard_error([[], [1.0, 2.0]]))
+    assert not math.isnan(mean_standard_error([[3.0], [1.0, 2.0]]))
+
+
+def test_measure_cost_pools_the_standard_error_over_past_units_but_not_the_value():
+    from sb3_grcpo.common.costs import mean_standard_error, rate_standard_error
+
+    segments = [(3.0, 40), (1.0, 20)]
+    past = [[(0.0, 30), (6.0, 30)], [(2.0, 60)]]
+    rate = measure_cost("rate", 4.0, 60, [CostEpisode(3.0, 40)], 1000, segments=segments, past_units=past)
+    assert rate.value == pytest.approx(4.0 / 60)
+    assert rate.standard_error == pytest.approx(rate_standard_error([segments, *past]))
+    episodes = [CostEpisode(3.0, 40), CostEpisode(1.0, 20)]
+    episode = measure_cost("episode", 4.0, 60, episodes, 1000, segments=segments, past_units=past)
+    assert episode.value == pytest.approx(2.0)
+    assert episode.standard_error == pytest.approx(mean_standard_error([[3.0, 1.0], [0.0, 6.0], [2.0]]))

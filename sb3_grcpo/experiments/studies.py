@@ -533,6 +533,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
         overrides=("pcpo:cost_confidence_sigmas=1",),
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "margin_screen_cost_measure",
@@ -541,6 +542,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=1",),
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "margin_screen_robustness",
@@ -550,6 +552,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:cost_confidence_sigmas=1",),
+        logs_at="45ab16cda563",
     ),
     # A cost gradient that a rollout resolves: the default update (with its margin) on 8,192 samples per update in
     # place of 2,048, on the same 15 cells and budgets as the margin screen.
@@ -560,6 +563,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
         overrides=("pcpo:n_steps=8192",),
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "samples_screen_cost_measure",
@@ -567,6 +571,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/n_steps_8192/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:n_steps=8192",),
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "samples_screen_robustness",
@@ -575,6 +580,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:n_steps=8192",),
+        logs_at="45ab16cda563",
     ),
     # A cost gradient pooled over the last 4 rollouts with importance weights, beside the margin, on the same 15 cells
     # and budgets as the margin screen: measured in 0.2.0 as the arm pcpo_rate_pooled_cost, the update of this
@@ -640,6 +646,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/default_rest/from_scratch",
         _REST_FROM_SCRATCH,
         eval_freq=25_000,
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "default_rest_cost_measure",
@@ -647,6 +654,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "(HopperLongLeg seed 2, HopperShortLeg seed 1, Walker2dLongLeg seeds 1 and 2), 150k steps",
         f"{_UPDATE_DEFAULT}/default_rest/cost_measure",
         _REST_COST_MEASURE,
+        logs_at="45ab16cda563",
     ),
     StudyPlan(
         "default_rest_robustness",
@@ -654,6 +662,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/default_rest/robustness",
         _REST_ROBUSTNESS,
         eval_episodes=10,
+        logs_at="45ab16cda563",
     ),
     # The pooled cost gradient without the margin (cost_confidence_sigmas=0) on the screen's 5 cost-measure cells.
     StudyPlan(
@@ -663,50 +672,46 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_no_margin/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=0",),
+        logs_at="45ab16cda563",
     ),
     # The margin's standard error pooled over the rollouts the cost gradient pools (0.4.0), on the 8 binding cells
     # 0.3.0's update misses or collapses on, and on the zoo-settings AntLongLeg comparison where its margin misfires.
+    # The margin's standard error pooled over the 4 rollouts the cost gradient pools (0.4.0's update) on all 25
+    # binding cells; 0.3.0's misses and collapses among them (8 cells) ran first, as the screen.
     StudyPlan(
-        "pooled_error_screen_from_scratch",
-        "PCPO rate from scratch with the margin's standard error pooled over 4 rollouts, on the 4 from-scratch cells "
-        "0.3.0's update misses or collapses on (HalfCheetahLongLeg seeds 0 and 2, Walker2dShortLeg seeds 0 and 1), "
-        "300k steps",
+        "pooled_error_from_scratch",
+        "PCPO rate from scratch with the margin's standard error pooled over 4 rollouts on the 12 from-scratch binding "
+        "cells, 300k steps",
         f"{_UPDATE_DEFAULT}/pooled_error/from_scratch",
-        (
-            Stage("compare", ("HalfCheetah",), ("LongLeg",), (0, 2), 300_000, ("pcpo_rate",)),
-            Stage("compare", ("Walker2d",), ("ShortLeg",), (0, 1), 300_000, ("pcpo_rate",)),
-        ),
+        (*_SCREEN_FROM_SCRATCH, *_REST_FROM_SCRATCH),
         eval_freq=25_000,
         committed=False,
     ),
     StudyPlan(
-        "pooled_error_screen_cost_measure",
-        "PCPO rate from scratch with the pooled standard error on the 2 cost-measure cells 0.3.0's update misses or "
-        "collapses on (HopperLongLeg seeds 0 and 2), 150k steps",
+        "pooled_error_cost_measure",
+        "PCPO rate from scratch with the pooled standard error on the cost-measure study's 9 binding cells, 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_error/cost_measure",
-        (Stage("measure", ("Hopper",), ("LongLeg",), (0, 2), 150_000, ("pcpo_rate",)),),
+        (*_SCREEN_COST_MEASURE, *_REST_COST_MEASURE),
         committed=False,
     ),
     StudyPlan(
-        "pooled_error_screen_robustness",
-        "PCPO rate from scratch on HopperLongLeg with the pooled standard error, seeds 0 and 3 (0.3.0's collapses), "
-        "250k steps",
+        "pooled_error_robustness",
+        "PCPO rate from scratch on HopperLongLeg with the pooled standard error, seeds 0-3, 250k steps",
         f"{_UPDATE_DEFAULT}/pooled_error/robustness",
-        _REST_ROBUSTNESS,
+        (*_SCREEN_ROBUSTNESS, *_REST_ROBUSTNESS),
         eval_episodes=10,
         committed=False,
     ),
     StudyPlan(
         "ant_zoo_pooled_error",
-        "The zoo-settings AntLongLeg comparison's PCPO cells with the margin's standard error pooled over 4 rollouts "
-        "(0.4.0's update), from part 2e's source: PCPO from the source at the reference quantile with both measures, "
-        "300k steps, 3 seeds. GRPCPO pools no rollouts, so its update and cells are ant_zoo_pooled's",
+        "The zoo-settings AntLongLeg comparison with the margin's standard error pooled over 4 rollouts (0.4.0's "
+        "update), from part 2e's source: GRPCPO and PCPO from the source at the reference quantile, each with both "
+        "measures, 300k steps, 3 seeds (GRPCPO pools no rollouts: its cells are ant_zoo_pooled's)",
         f"{_EVALUATION}/ant_zoo_pooled_error",
-        (Stage("measure", ("Ant",), ("LongLeg",), (0, 1, 2), 300_000, ("pcpo_source_quantile_rate", "pcpo_source_quantile")),),
+        (_ANT_LONGLEG_MEASURE,),
         eval_freq=50_000,
         overrides=ANT_ZOO_OVERRIDES,
         sources_from="ant_zoo_settings",
-        committed=False,
     ),
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
