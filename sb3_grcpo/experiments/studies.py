@@ -685,14 +685,12 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_error/from_scratch",
         (*_SCREEN_FROM_SCRATCH, *_REST_FROM_SCRATCH),
         eval_freq=25_000,
-        committed=False,
     ),
     StudyPlan(
         "pooled_error_cost_measure",
         "PCPO rate from scratch with the pooled standard error on the cost-measure study's 9 binding cells, 150k steps",
         f"{_UPDATE_DEFAULT}/pooled_error/cost_measure",
         (*_SCREEN_COST_MEASURE, *_REST_COST_MEASURE),
-        committed=False,
     ),
     StudyPlan(
         "pooled_error_robustness",
@@ -700,7 +698,6 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_error/robustness",
         (*_SCREEN_ROBUSTNESS, *_REST_ROBUSTNESS),
         eval_episodes=10,
-        committed=False,
     ),
     StudyPlan(
         "ant_zoo_pooled_error",
