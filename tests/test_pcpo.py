@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -611,35 +609,6 @@ def test_the_first_update_is_one_rollouts_and_later_ones_pool_each_halfs_importa
         assert paper.pool_cost_gradient(terms) is terms and not paper._past_rollouts
 
 
-@pytest.mark.parametrize("cost_measure", ["rate", "episode"])
-def test_the_margins_standard_error_pools_the_units_of_the_rollouts_the_cost_gradient_pools(cost_measure):
-    from sb3_grcpo.common.costs import mean_standard_error, rate_standard_error
-
-    model = PCPO(
-        "MlpPolicy", make_env(n_envs=2), seed=0, cost_limit=COST_LIMIT, cost_measure=cost_measure, **TOY_KWARGS
-    )
-    train, seen = model.train, []
-
-    def train_and_check() -> None:
-        units = [model.rollout_cost_units(), *(rollout.cost_units for rollout in reversed(model._past_rollouts))]
-        if cost_measure == "rate":
-            expected = rate_standard_error(units)
-        else:
-            expected = mean_standard_error([[cost for cost, _ in rollout] for rollout in units])
-        train()
-        seen.append((len(units), model.logger.name_to_value["train/measured_cost_standard_error"], expected))
-
-    model.train = train_and_check
-    model.learn(1200)  # 6 rollouts of 200 steps
-    assert [n for n, _, _ in seen] == [1, 2, 3, 4, 4, 4]  # the current rollout, then up to K - 1 = 3 earlier
-    for _, logged, expected in seen:
-        assert math.isfinite(expected) and logged == pytest.approx(expected, rel=1e-9)
-    # the pool's units differ from the current rollout's alone once there is a pool
-    alone = rate_standard_error([model.rollout_cost_units()])
-    if cost_measure == "rate":
-        assert alone != pytest.approx(seen[-1][2])
-
-
 def test_the_pool_is_saved_and_a_loaded_model_pools_as_the_saved_one_would(tmp_path):
     model = PCPO("MlpPolicy", make_env(n_envs=2), seed=0, cost_limit=COST_LIMIT, **TOY_KWARGS).learn(600)
     assert len(model._past_rollouts) == 3
@@ -647,8 +616,7 @@ def test_the_pool_is_saved_and_a_loaded_model_pools_as_the_saved_one_would(tmp_p
     loaded = PCPO.load(tmp_path / "pcpo", env=make_env(n_envs=2))
     assert len(loaded._past_rollouts) == 3
     for kept, restored in zip(model._past_rollouts, loaded._past_rollouts, strict=True):
-        assert all(th.equal(x, y) for x, y in zip(kept[:-1], restored[:-1], strict=True))
-        assert kept.cost_units == restored.cost_units and kept.cost_units
+        assert all(th.equal(x, y) for x, y in zip(kept, restored, strict=True))
     data = _rollout(model)
     a_saved = model.pool_cost_gradient(model.policy_gradients(data)).a
     a_loaded = loaded.pool_cost_gradient(loaded.policy_gradients(data)).a

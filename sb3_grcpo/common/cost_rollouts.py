@@ -5,7 +5,6 @@ measure's units, and the update's log.
 """
 
 from collections import deque
-from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -255,13 +254,10 @@ class CostRolloutMixin:
             last_values=values[n_stored:], dones=dones, last_cost_values=cost_values[n_stored:]
         )
 
-    def cost_measurement(self, past_units: Sequence[Sequence[tuple[float, int]]] = ()) -> CostMeasurement:
+    def cost_measurement(self) -> CostMeasurement:
         """
         The current policy's cost in the units of ``cost_measure``, measured on the last rollout (see
         :func:`~sb3_grcpo.common.costs.measure_cost`): the episode measure rests on the episodes that finished in it.
-
-        :param past_units: earlier rollouts' :meth:`rollout_cost_units`, newest first, over which the standard
-            error's dispersion is pooled (none: the last rollout's alone)
         """
         assert self._cost_tracker is not None
         horizon = self.cost_horizon if self.cost_horizon is not None else float(np.mean(self._cost_tracker.running_length))
@@ -272,15 +268,7 @@ class CostRolloutMixin:
             self._rollout_episodes,
             horizon,
             self._rollout_segments,
-            past_units,
         )
-
-    def rollout_cost_units(self) -> tuple[tuple[float, int], ...]:
-        """The last rollout's units of its cost measure's standard error, as ``(cost, steps)``: its segments between
-        episode ends for "rate", its finished episodes for "episode"."""
-        if self.cost_measure == "rate":
-            return tuple(self._rollout_segments)
-        return tuple((float(episode.cost), int(episode.length)) for episode in self._rollout_episodes)
 
     def _log_update(self, values: dict[str, float | str]) -> None:
         """Record one update's figures as ``train/<name>``, then the constraint's own, the action std and the

@@ -38,10 +38,7 @@ __all__ = [
     "describe_sub_env",
     "env_horizon",
     "episode_cost_rates",
-    "mean_standard_error",
     "measure_cost",
-    "pooled_rate_standard_error",
-    "rate_standard_error",
     "read_cost",
     "read_costs",
     "record_episode_costs",
@@ -273,62 +270,6 @@ def pooled_rate_standard_error(
     return float(math.sqrt(float(np.sum(residuals**2)) / (n * (n - 1))) / lengths.mean())
 
 
-def rate_standard_error(rollout_segments: Sequence[Sequence[tuple[float, int]]]) -> float:
-    """
-    The standard error of the first rollout's pooled cost rate, with the dispersion of its segments estimated over
-    every rollout given (the current one first, then earlier ones of nearly the same policy).
-
-    Each segment's residual is taken about its own rollout's rate, ``e_ij = cost_ij - R_j steps_ij``, and the
-    dispersion per step is ``v = n / (n - m) * sum(e_ij^2) / sum(steps_ij)`` (n segments in m rollouts). The first
-    rollout's rate ``R_0`` over ``N_0`` steps then has ``se = sqrt(v / N_0)``. With one rollout this is
-    :func:`pooled_rate_standard_error` exactly; with more, a rollout of few segments (a body whose episodes run
-    1,000 steps gives 2-3 per 2,048-step rollout) borrows the dispersion its neighbours measured, so its error is
-    resolved rather than drawn from one or two residuals.
-
-    :param rollout_segments: per rollout, its steps cut at episode ends as ``(cost, steps)`` (steps >= 1); the first
-        is the rollout whose rate the error is for
-    :return: the standard error (nan when the rollouts hold no more segments than rollouts, or the first is empty)
-    """
-    current = rollout_segments[0] if rollout_segments else ()
-    residuals, steps, n_segments, n_rollouts = 0.0, 0.0, 0, 0
-    for segments in rollout_segments:
-        if not segments:
-            continue
-        costs, lengths = (np.asarray(column, dtype=np.float64) for column in zip(*segments, strict=True))
-        rate = costs.sum() / lengths.sum()
-        residuals += float(np.sum((costs - rate * lengths) ** 2))
-        steps += float(lengths.sum())
-        n_segments += len(costs)
-        n_rollouts += 1
-    if not current or n_segments <= n_rollouts:
-        return math.nan
-    dispersion = n_segments / (n_segments - n_rollouts) * residuals / steps
-    return float(math.sqrt(dispersion / sum(length for _, length in current)))
-
-
-def mean_standard_error(rollout_values: Sequence[Sequence[float]]) -> float:
-    """
-    The standard error of the mean of the first rollout's values (its episode costs), with their variance pooled
-    over every rollout given, each about its own mean: ``s^2 = sum((x_ij - mean_j)^2) / (n - m)`` (n values in m
-    rollouts), ``se = s / sqrt(n_0)``. With one rollout, the sample standard deviation over ``sqrt(n_0)``.
-
-    :param rollout_values: per rollout, its values; the first is the rollout whose mean the error is for
-    :return: the standard error (nan when the rollouts hold no more values than rollouts, or the first is empty)
-    """
-    current = rollout_values[0] if rollout_values else ()
-    squares, n_values, n_rollouts = 0.0, 0, 0
-    for values in rollout_values:
-        if len(values) == 0:
-            continue
-        array = np.asarray(values, dtype=np.float64)
-        squares += float(np.sum((array - array.mean()) ** 2))
-        n_values += len(array)
-        n_rollouts += 1
-    if len(current) == 0 or n_values <= n_rollouts:
-        return math.nan
-    return float(math.sqrt(squares / (n_values - n_rollouts) / len(current)))
-
-
 def summarize_episodes(
     episode_costs: Sequence[float] | np.ndarray,
     episode_lengths: Sequence[int] | np.ndarray,
@@ -407,9 +348,8 @@ class CostMeasurement:
     :param episode_length: the mean length of the episodes the value rests on (nan when none finished)
     :param n_episodes: how many finished episodes it rests on
     :param standard_error: the standard error of ``value`` (nan where it cannot be estimated): for "rate", of the
-        pooled rate over the rollout's episode segments (:func:`rate_standard_error`); for "episode", of the mean
-        over the finished episodes (:func:`mean_standard_error`); the dispersion pooled over any earlier rollouts
-        the measurement was given
+        pooled rate over the rollout's episode segments (:func:`pooled_rate_standard_error`); for "episode", of
+        the mean over the finished episodes
     """
 
     value: float
@@ -460,7 +400,6 @@ def measure_cost(
     episodes: Sequence[CostEpisode],
     horizon: float,
     segments: Sequence[tuple[float, int]] = (),
-    past_units: Sequence[Sequence[tuple[float, int]]] = (),
 ) -> CostMeasurement:
     """
     The current policy's cost on its own rollout (the policy's own steps, finished and unfinished episodes alike).
@@ -478,9 +417,6 @@ def measure_cost(
     :param horizon: the episode length to assume when no episode finished (the env's time limit if known)
     :param segments: the rollout cut at episode ends, each sub-env's steps between two ends (or an end and the
         rollout's start or end) as ``(cost, steps)``: the units of the rate's standard error (none: nan)
-    :param past_units: earlier rollouts' units of the same measure (their segments for "rate", their finished
-        episodes' ``(cost, length)`` for "episode"), newest first, over which the standard error's dispersion is
-        pooled (:func:`rate_standard_error`, :func:`mean_standard_error`); the value itself is this rollout's
     :return: the measurement
     """
     check_cost_measure(measure)
@@ -489,11 +425,11 @@ def measure_cost(
     rate = float(rollout_cost) / rollout_steps
     length = float(np.mean([episode.length for episode in episodes])) if episodes else math.nan
     if measure == "rate":
-        se = rate_standard_error([segments, *past_units])
+        se = pooled_rate_standard_error(*zip(*segments, strict=True)) if len(segments) >= 2 else math.nan
         return CostMeasurement(rate, 1.0, rate, length, len(episodes), se)
     if episodes:
-        costs = [episode.cost for episode in episodes]
-        se = mean_standard_error([costs, *([cost for cost, _ in units] for units in past_units)])
-        return CostMeasurement(float(np.mean(costs)), length, rate, length, len(episodes), se)
+        costs = np.array([episode.cost for episode in episodes], dtype=np.float64)
+        se = float(costs.std(ddof=1) / math.sqrt(len(costs))) if len(costs) >= 2 else math.nan
+        return CostMeasurement(float(costs.mean()), length, rate, length, len(episodes), se)
     horizon = max(float(horizon), 1.0)
     return CostMeasurement(rate * horizon, horizon, rate, math.nan, 0)

@@ -676,40 +676,10 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
     ),
     # The margin's standard error pooled over the rollouts the cost gradient pools (0.4.0), on the 8 binding cells
     # 0.3.0's update misses or collapses on, and on the zoo-settings AntLongLeg comparison where its margin misfires.
-    # The margin's standard error pooled over the 4 rollouts the cost gradient pools (0.4.0's update) on all 25
-    # binding cells; 0.3.0's misses and collapses among them (8 cells) ran first, as the screen.
-    StudyPlan(
-        "pooled_error_from_scratch",
-        "PCPO rate from scratch with the margin's standard error pooled over 4 rollouts on the 12 from-scratch binding "
-        "cells, 300k steps",
-        f"{_UPDATE_DEFAULT}/pooled_error/from_scratch",
-        (*_SCREEN_FROM_SCRATCH, *_REST_FROM_SCRATCH),
-        eval_freq=25_000,
-    ),
-    StudyPlan(
-        "pooled_error_cost_measure",
-        "PCPO rate from scratch with the pooled standard error on the cost-measure study's 9 binding cells, 150k steps",
-        f"{_UPDATE_DEFAULT}/pooled_error/cost_measure",
-        (*_SCREEN_COST_MEASURE, *_REST_COST_MEASURE),
-    ),
-    StudyPlan(
-        "pooled_error_robustness",
-        "PCPO rate from scratch on HopperLongLeg with the pooled standard error, seeds 0-3, 250k steps",
-        f"{_UPDATE_DEFAULT}/pooled_error/robustness",
-        (*_SCREEN_ROBUSTNESS, *_REST_ROBUSTNESS),
-        eval_episodes=10,
-    ),
-    StudyPlan(
-        "ant_zoo_pooled_error",
-        "The zoo-settings AntLongLeg comparison with the margin's standard error pooled over 4 rollouts (0.4.0's "
-        "update), from part 2e's source: GRPCPO and PCPO from the source at the reference quantile, each with both "
-        "measures, 300k steps, 3 seeds (GRPCPO pools no rollouts: its cells are ant_zoo_pooled's)",
-        f"{_EVALUATION}/ant_zoo_pooled_error",
-        (_ANT_LONGLEG_MEASURE,),
-        eval_freq=50_000,
-        overrides=ANT_ZOO_OVERRIDES,
-        sources_from="ant_zoo_settings",
-    ),
+    # The margin's standard error pooled over the rollouts the cost gradient pools, measured as version 0.4.0.dev0 on
+    # the 25 binding cells and AntLongLeg and withdrawn: its studies (pooled_error_from_scratch, _cost_measure,
+    # _robustness, ant_zoo_pooled_error) run at commit be3e070d54e8, whose snapshots stay under
+    # update_default/pooled_error/ and evaluation/ant_zoo_pooled_error/.
     # Safety-Gymnasium's velocity tasks, the benchmark safe-RL results are compared on: PCPO and PPOLag from scratch,
     # each with its package settings (2,048 samples per update), beside OmniSafe's on-policy table.
     StudyPlan(

@@ -71,17 +71,15 @@ class SurrogateBatch(NamedTuple):
 
 
 class PastRollout(NamedTuple):
-    """What a rollout leaves for the pooled cost gradient and margin of later updates: its observations and actions,
-    the log-probabilities of the policy that collected them, its centred cost advantages, the mask of its half A
-    (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`), and the units of its cost measure's standard error
-    (:meth:`~sb3_grcpo.common.cost_rollouts.CostRolloutMixin.rollout_cost_units`)."""
+    """What a rollout leaves for the pooled cost gradient of later updates: its observations and actions, the
+    log-probabilities of the policy that collected them, its centred cost advantages, and the mask of its half A
+    (:func:`~sb3_grcpo.common.buffers.cross_fit_halves`)."""
 
     observations: th.Tensor
     actions: th.Tensor
     log_prob: th.Tensor
     cost_advantages: th.Tensor
     in_a: th.Tensor
-    cost_units: tuple[tuple[float, int], ...] = ()
 
 
 class HalfGradients(NamedTuple):
@@ -211,10 +209,8 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     rollouts before it, each the gradient of its importance-weighted cost surrogate at the current policy,
     ``mean(A_C * pi_theta(a|s) / pi_k(a|s))`` with ``pi_k`` the policy that collected it and ``A_C`` its centred cost
     advantages. Each half of the cross-fitted estimates pools the same half of every rollout, so the halves stay
-    independent. The margin's standard error pools its dispersion over the same rollouts, each about its own mean
-    (:func:`~sb3_grcpo.common.costs.rate_standard_error`): a rollout of 2-3 episodes alone gives an error that is
-    mostly noise. The reward gradient g, the measured cost and the Fisher metric are the current rollout's. In the
-    papers' form and for GRPCPO's relative limit a and the error are the current rollout's alone. The pool is saved
+    independent. The reward gradient g, the measured cost, the margin and the Fisher metric are the current
+    rollout's. In the papers' form and for GRPCPO's relative limit a is the current rollout's alone. The pool is saved
     with the model.
 
     Scale: the cost-surrogate gradient a is the gradient of a per-step mean, so the constraint value
@@ -270,8 +266,7 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
     :param cost_confidence_sigmas: k, how many standard errors of its own measurement the measured cost must stay
         below the limit: the constraint is linearised at ``measured cost + k * standard error`` (an upper
         confidence bound; the error is the pooled rate's over the rollout's episode segments for "rate", the mean's
-        over the finished episodes for "episode", their dispersion pooled over the rollouts the cost gradient pools;
-        without one, k is not applied). k = 0 holds the estimate itself to
+        over the finished episodes for "episode"; without one, k is not applied). k = 0 holds the estimate itself to
         the limit, so a policy at the limit is above it on about half the rollouts; k = 1 keeps it about one
         standard error of a rollout below. None (default): :func:`default_confidence_sigmas`, 1 for an absolute
         limit with the cross-fitted estimates, 0 in the papers' form (``projection_estimate="in_sample"``) and for
@@ -659,7 +654,6 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
                 batch.data.old_log_prob.clone(),
                 batch.cost_advantages.detach().clone(),
                 halves.in_a,
-                self.rollout_cost_units(),
             )
         )
         return pooled
@@ -680,10 +674,10 @@ class PCPO(CostRolloutMixin, OnPolicyAlgorithm):
         self._update_learning_rate(self.policy.optimizer)
 
         data: CostRolloutBufferSamples = next(self.rollout_buffer.get(batch_size=None))
-        measurement = self.cost_measurement([rollout.cost_units for rollout in reversed(self._past_rollouts)])
         terms = self.pool_cost_gradient(self.policy_gradients(data))
         g, a, hvp = terms.g, terms.a, terms.hvp
 
+        measurement = self.cost_measurement()
         held_cost = confident_cost(measurement.value, measurement.standard_error, self.cost_confidence_sigmas)
         linearization = self.constraint.linearize(held_cost, measurement.per_step_scale)
         a_eff = linearization.gradient_scale * a
