@@ -21,16 +21,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sb3_grcpo.experiments.files import labelled_folder
 from sb3_grcpo.experiments.report.activity import write_activity
-
-
-def labelled_folder(text: str) -> tuple[str, Path]:
-    """``LABEL=PATH`` (or a bare path, labelled by its name)."""
-    label, _, path = text.rpartition("=")
-    folder = Path(path)
-    if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"{folder} is not a folder: pass a results folder (e.g. runs/eval_paper).")
-    return label or folder.name, folder
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sb3_grcpo.experiments.files import read_progress, write_csv
+from sb3_grcpo.experiments.files import labelled_folder, read_progress, write_csv
 from sb3_grcpo.experiments.report.tables import load_results
 
 
@@ -62,15 +62,6 @@ def calibration_table(folders: list[tuple[str, Path]]) -> pd.DataFrame:
             row = {"cells": label, "env": result["env"], "method": result["method"], "seed": result["seed"]}
             rows.append({**row, **update_calibration(progress)})
     return pd.DataFrame(rows)
-
-
-def labelled_folder(text: str) -> tuple[str, Path]:
-    """``LABEL=PATH`` (or a bare path, labelled by its name)."""
-    label, _, path = text.rpartition("=")
-    folder = Path(path)
-    if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"{folder} is not a folder: pass a snapshot's cells folder or a results folder.")
-    return label or folder.name, folder
 
 
 def main(argv: list[str] | None = None) -> int:

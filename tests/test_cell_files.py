@@ -161,3 +161,14 @@ def test_a_snapshot_of_adopted_sources_keeps_only_the_training_cells(tmp_path):
         "train/HopperLongLeg-v4/grpcpo/seed0/result.json",
     ]
     assert not (dest / "source").exists() and not (dest / "zero-shot").exists()
+
+
+def test_a_labelled_folder_is_label_and_path_and_a_missing_folder_is_named(tmp_path):
+    import argparse
+
+    from sb3_grcpo.experiments.files import labelled_folder
+
+    assert labelled_folder(f"pooled={tmp_path}") == ("pooled", tmp_path)
+    assert labelled_folder(str(tmp_path)) == (tmp_path.name, tmp_path)
+    with pytest.raises(argparse.ArgumentTypeError, match="is not a folder"):
+        labelled_folder(f"x={tmp_path / 'missing'}")

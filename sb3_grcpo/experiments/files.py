@@ -5,6 +5,7 @@ xz-compressed as a committed snapshot stores them) and the compression a snapsho
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import lzma
@@ -160,3 +161,16 @@ def copy_compressed(folder: str | Path, name: str, dest: str | Path) -> Path | N
     target = Path(dest) / f"{name}{COMPRESSED_SUFFIX}"
     write_bytes_atomic(target, data if source.name.endswith(COMPRESSED_SUFFIX) else compressed_bytes(data))
     return target
+
+
+def labelled_folder(text: str) -> tuple[str, Path]:
+    """A command-line ``LABEL=PATH`` of a results or snapshot folder (a bare path is labelled by its name), as the
+    benchmark scripts take it (an ``argparse`` type).
+
+    :raises argparse.ArgumentTypeError: when the path is not a folder
+    """
+    label, _, path = text.rpartition("=")
+    folder = Path(path)
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"{folder} is not a folder: pass a results folder or a snapshot's cells folder.")
+    return label or folder.name, folder
