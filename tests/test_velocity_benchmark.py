@@ -41,7 +41,7 @@ def test_the_study_trains_pcpo_and_ppolag_from_scratch_on_four_velocity_tasks_at
     study = STUDIES["velocity"]
     assert study.default_arms == ARMS_RUN and study.task == "velocity"
     assert [ARMS[a].algo for a in ARMS_RUN] == ["pcpo", "ppolag"] and not any(ARMS[a].from_source for a in ARMS_RUN)
-    assert plan.final_eval_episodes == 50 and not plan.overrides and not plan.committed
+    assert plan.final_eval_episodes == 50 and not plan.overrides and plan.committed
     # each algorithm's default samples per update, as the results page says: 2,048 from each hyperparameter file
     for arm in ARMS_RUN:
         settings = method_settings(ARMS[arm].settings, ENV)
@@ -64,7 +64,8 @@ def test_the_dry_run_prints_the_stage_the_snapshot_and_the_report(tmp_path, caps
         f"sb3-grcpo report --results-dir {out / 'cells'} --out {out}",
     ]
     assert main(["study", "--list"]) == 0
-    assert "velocity_benchmark\n    benchmarks/results/velocity/cells [not run yet" in capsys.readouterr().out
+    listed = capsys.readouterr().out
+    assert "velocity_benchmark\n    benchmarks/results/velocity/cells [committed cells: sb3-grcpo 0.3.0]" in listed
 
 
 def test_velocity_ids_and_targets_stay_apart_from_the_transfer():

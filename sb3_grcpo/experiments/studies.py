@@ -690,7 +690,6 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         (Stage("velocity", ("Hopper", "Walker2d", "HalfCheetah", "Ant"), ("Velocity",), (0, 1, 2), 1_000_000),),
         eval_freq=50_000,
         reports=(Report("."),),
-        committed=False,
     ),
     StudyPlan(
         "enforcement_tally",
