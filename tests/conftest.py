@@ -38,3 +38,20 @@ def mujoco_warnings():
     mujoco.set_mju_user_warning(messages.append)
     yield messages
     mujoco.set_mju_user_warning(previous)
+
+
+@pytest.fixture(scope="session")
+def load_benchmark():
+    """A loader of a script of ``benchmarks/`` (not a package) as a module: ``load_benchmark("paired_cells")``."""
+    import importlib.util
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "benchmarks"
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "margin_error_calibration.py"
-
 
 @pytest.fixture(scope="module")
-def calibration():
-    spec = importlib.util.spec_from_file_location("margin_error_calibration", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def calibration(load_benchmark):
+    return load_benchmark("margin_error_calibration")
 
 
 def progress_frame(n_updates: int, noise: float, logged_error: float, seed: int = 0) -> pd.DataFrame:

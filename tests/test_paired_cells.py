@@ -2,21 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "paired_cells.py"
-
 
 @pytest.fixture(scope="module")
-def paired_cells():
-    spec = importlib.util.spec_from_file_location("paired_cells", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def paired_cells(load_benchmark):
+    return load_benchmark("paired_cells")
 
 
 def pairs_frame() -> pd.DataFrame:

@@ -306,6 +306,10 @@ _ANT_LONGLEG_MEASURE = Stage(
     ("grpcpo_rate", "grpcpo", "pcpo_source_quantile_rate", "pcpo_source_quantile"),
 )
 
+#: The commit whose tree holds the training logs of the 0.2.0 screens and default, and of the rejected candidates
+#: (the margin alone, 8,192 samples per update, the pooled gradient without the margin), which 0.3.0's cells remade.
+_SUPERSEDED_SCREENS_LOGS = "45ab16cda563"
+
 #: The 15 binding cells of the update screens (ten misses and five kept cells of the update that projects every
 #: violated update): PCPO rate from scratch, the cost-measure study's and the robustness study's.
 _SCREEN_FROM_SCRATCH: tuple[Stage, ...] = (
@@ -533,7 +537,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
         overrides=("pcpo:cost_confidence_sigmas=1",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "margin_screen_cost_measure",
@@ -542,7 +546,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=1",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "margin_screen_robustness",
@@ -552,7 +556,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:cost_confidence_sigmas=1",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     # A cost gradient that a rollout resolves: the default update (with its margin) on 8,192 samples per update in
     # place of 2,048, on the same 15 cells and budgets as the margin screen.
@@ -563,7 +567,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_FROM_SCRATCH,
         eval_freq=25_000,
         overrides=("pcpo:n_steps=8192",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "samples_screen_cost_measure",
@@ -571,7 +575,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/n_steps_8192/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:n_steps=8192",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "samples_screen_robustness",
@@ -580,7 +584,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         _SCREEN_ROBUSTNESS,
         eval_episodes=10,
         overrides=("pcpo:n_steps=8192",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     # A cost gradient pooled over the last 4 rollouts with importance weights, beside the margin, on the same 15 cells
     # and budgets as the margin screen: measured in 0.2.0 as the arm pcpo_rate_pooled_cost, the update of this
@@ -646,7 +650,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/default_rest/from_scratch",
         _REST_FROM_SCRATCH,
         eval_freq=25_000,
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "default_rest_cost_measure",
@@ -654,7 +658,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         "(HopperLongLeg seed 2, HopperShortLeg seed 1, Walker2dLongLeg seeds 1 and 2), 150k steps",
         f"{_UPDATE_DEFAULT}/default_rest/cost_measure",
         _REST_COST_MEASURE,
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     StudyPlan(
         "default_rest_robustness",
@@ -662,7 +666,7 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/default_rest/robustness",
         _REST_ROBUSTNESS,
         eval_episodes=10,
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
     # The pooled cost gradient without the margin (cost_confidence_sigmas=0) on the screen's 5 cost-measure cells.
     StudyPlan(
@@ -672,10 +676,8 @@ STUDY_PLANS: Mapping[str, StudyPlan] = _plans(
         f"{_UPDATE_DEFAULT}/pooled_no_margin/cost_measure",
         _SCREEN_COST_MEASURE,
         overrides=("pcpo:cost_confidence_sigmas=0",),
-        logs_at="45ab16cda563",
+        logs_at=_SUPERSEDED_SCREENS_LOGS,
     ),
-    # The margin's standard error pooled over the rollouts the cost gradient pools (0.4.0), on the 8 binding cells
-    # 0.3.0's update misses or collapses on, and on the zoo-settings AntLongLeg comparison where its margin misfires.
     # The margin's standard error pooled over the rollouts the cost gradient pools, measured as version 0.4.0.dev0 on
     # the 25 binding cells and AntLongLeg and withdrawn: its studies (pooled_error_from_scratch, _cost_measure,
     # _robustness, ant_zoo_pooled_error) run at commit be3e070d54e8, whose snapshots stay under
